@@ -1,0 +1,14 @@
+"""acvstereo: Attention Concatenation Volume stereo matching."""
+from .checkpoint import CheckpointError, detect_architecture, load_checkpoint, save_checkpoint
+from .registry import create_model, list_models
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "create_model",
+    "list_models",
+    "load_checkpoint",
+    "save_checkpoint",
+    "detect_architecture",
+    "CheckpointError",
+]

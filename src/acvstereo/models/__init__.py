@@ -1,0 +1,1 @@
+"""Architectures; importing this package registers them all."""

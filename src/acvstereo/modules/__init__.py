@@ -1,0 +1,1 @@
+"""Building blocks, one paper concept per module."""

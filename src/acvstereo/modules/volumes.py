@@ -1,0 +1,72 @@
+"""Cost volumes built from left/right feature maps, vectorised over disparities.
+
+The released code fills volumes with a Python loop over the D disparities. Here the right features are
+zero-padded on the left by D-1 columns and viewed through ``Tensor.unfold`` so that one strided view
+holds ``right(x - d)`` for every d; products are taken in row chunks so that memory stays bounded.
+The arithmetic per element is the reference's (product, then mean over the group), so the numbers are
+the same.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+__all__ = [
+    "shifted_right_view",
+    "groupwise_correlation_volume",
+    "concat_volume",
+    "l2_normalize_groups",
+]
+
+# Elements of the per-chunk product tensor [B, C, rows, W, D]; bounds peak memory (~256 MB fp32).
+_CHUNK_ELEMENTS = 64 * 1024 * 1024
+
+
+def shifted_right_view(right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """A view ``[B, C, H, W, D]`` whose ``[..., x, d]`` is ``right[..., x - d]`` (zero where x < d)."""
+    padded = F.pad(right, (num_disp - 1, 0))
+    return padded.unfold(3, num_disp, 1).flip(-1)
+
+
+def _row_chunks(height: int, elements_per_row: int) -> list[slice]:
+    rows = max(1, min(height, _CHUNK_ELEMENTS // max(1, elements_per_row)))
+    return [slice(start, min(start + rows, height)) for start in range(0, height, rows)]
+
+
+def groupwise_correlation_volume(
+    left: torch.Tensor, right: torch.Tensor, num_disp: int, num_groups: int
+) -> torch.Tensor:
+    """Group-wise correlation (GwcNet): ``[B, G, D, H, W]``, mean over each group's channels.
+
+    ``volume[:, g, d, y, x] = mean_c left[g, c, y, x] * right[g, c, y, x - d]``, zero where x < d.
+    """
+    batch, channels, height, width = left.shape
+    if channels % num_groups:
+        raise ValueError(f"{channels} feature channels cannot be split into {num_groups} groups")
+    per_group = channels // num_groups
+    shifted = shifted_right_view(right, num_disp)
+    out = left.new_empty(batch, num_groups, num_disp, height, width)
+    for rows in _row_chunks(height, channels * width * num_disp):
+        product = left[:, :, rows, :, None] * shifted[:, :, rows]
+        product = product.view(batch, num_groups, per_group, product.shape[2], width, num_disp)
+        out[:, :, :, rows] = product.mean(dim=2).permute(0, 1, 4, 2, 3)
+    return out
+
+
+def l2_normalize_groups(features: torch.Tensor, num_groups: int, eps: float = 1e-5) -> torch.Tensor:
+    """Divide each group of channels by its L2 norm plus ``eps`` (the released Fast-ACVNet rule)."""
+    batch, channels, height, width = features.shape
+    grouped = features.view(batch, num_groups, channels // num_groups, height, width)
+    grouped = grouped / (torch.norm(grouped, 2, dim=2, keepdim=True) + eps)
+    return grouped.view(batch, channels, height, width)
+
+
+def concat_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """Concatenation volume ``[B, 2C, D, H, W]`` as released ACVNet builds it.
+
+    The left half holds ``left`` at every d (the released code does *not* zero it where x < d);
+    the right half holds ``right(x - d)``, zero where x < d.
+    """
+    shifted = shifted_right_view(right, num_disp).permute(0, 1, 4, 2, 3)
+    left_half = left.unsqueeze(2).expand(-1, -1, num_disp, -1, -1)
+    return torch.cat((left_half, shifted), dim=1)
