@@ -1,0 +1,1 @@
+"""Subcommands of the ``acvstereo`` CLI, one module each (see ``acvstereo.cli``)."""
