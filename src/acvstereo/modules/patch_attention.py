@@ -1,0 +1,61 @@
+"""Attention weights of the Attention Concatenation Volume (paper Sec. 3.1).
+
+* MAPM, multi-level adaptive patch matching (paper Eq. 1–2): learned 3x3 patch weights applied to the
+  group-wise correlation volume per group (bias-free depthwise Conv3d with kernel (1,3,3)); the 40
+  groups are split into three levels of growing dilation, so that each level matches patches of a
+  different size.
+* An attention branch (3D convs + hourglass + head) turns the patch volume into attention logits.
+* Attention filtering (paper Eq. 3): ``ACV = softmax_D(logits) ⊙ concat_volume``.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = [
+    "MAPM_LEVELS",
+    "patch_conv",
+    "multi_level_patch_volume",
+    "attention_logits",
+    "attention_filtered_volume",
+]
+
+# (groups, dilation) of the three MAPM levels over the 40 correlation groups (released ACVNet).
+MAPM_LEVELS: tuple[tuple[int, int], ...] = ((8, 1), (16, 2), (16, 3))
+
+
+def patch_conv(groups: int, dilation: int) -> nn.Conv3d:
+    """Per-group learned 3x3 patch weights: bias-free depthwise Conv3d (1,3,3), size-preserving."""
+    return nn.Conv3d(
+        groups, groups, kernel_size=(1, 3, 3), dilation=(1, dilation, dilation),
+        padding=(0, dilation, dilation), groups=groups, bias=False,
+    )
+
+
+def multi_level_patch_volume(
+    correlation: torch.Tensor, patch: nn.Conv3d, levels: Sequence[nn.Conv3d]
+) -> torch.Tensor:
+    """MAPM (paper Eq. 1–2) on a group-wise correlation volume ``[B,G,D,H,W]``.
+
+    Released code: ``patch`` (dilation 1) first runs over all G groups, then each level conv runs on
+    its consecutive slice of groups; the level outputs are concatenated back to G channels.
+    """
+    correlation = patch(correlation)
+    parts = correlation.split([level.in_channels for level in levels], dim=1)
+    return torch.cat([level(part) for level, part in zip(levels, parts)], dim=1)
+
+
+def attention_logits(
+    patch_volume: torch.Tensor, stem: nn.Module, hourglass: nn.Module, head: nn.Module
+) -> torch.Tensor:
+    """The attention branch: ``head(hourglass(stem(patch_volume)))`` → logits ``[B,1,D,H,W]``."""
+    return head(hourglass(stem(patch_volume)))
+
+
+def attention_filtered_volume(logits: torch.Tensor, concat_volume: torch.Tensor) -> torch.Tensor:
+    """Attention filtering (paper Eq. 3): softmax of ``[B,1,D,H,W]`` logits over D, broadcast over the
+    ``[B,2C,D,H,W]`` concatenation volume's channels."""
+    return F.softmax(logits, dim=2) * concat_volume
