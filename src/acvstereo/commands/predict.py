@@ -1,0 +1,213 @@
+"""``acvstereo predict``: disparity (and depth, point clouds, pictures) for one pair or a whole batch."""
+from __future__ import annotations
+
+import argparse
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from ..errors import InputError
+from ..pairs import StereoPair, VideoPairs, pairs_from_globs, pairs_from_list, pairs_from_paths, pairs_from_side_by_side
+
+# Output flag -> file-name suffix; every pair NAME writes OUT/NAME<suffix>.
+DISPARITY_OUTPUTS = {"pfm": ".pfm", "png16": ".png", "npy": ".npy", "color": "_color.png",
+                     "confidence": "_confidence.png"}
+DEFAULT_OUTPUTS = ("pfm", "color")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "predict", help="predict disparity for stereo pairs",
+        description="Predict disparity for a stereo pair or a batch. Without an output flag, "
+                    "--pfm and --color are written. Existing files are kept unless --overwrite.",
+    )
+    parser.add_argument("inputs", nargs="*", metavar="LEFT RIGHT",
+                        help="two image files, or two folders whose images are paired by name")
+    source = parser.add_argument_group("batch inputs (instead of LEFT RIGHT)")
+    source.add_argument("--left-glob", help="glob of left images (quote it), paired in sorted order")
+    source.add_argument("--right-glob", help="glob of right images (quote it)")
+    source.add_argument("--list", dest="list_file", metavar="FILE",
+                        help="text file of 'LEFT RIGHT' lines, paths relative to the file")
+    source.add_argument("--sbs", metavar="IMAGE", help="one side-by-side image (left view on the left)")
+    source.add_argument("--video", nargs=2, metavar=("LEFT", "RIGHT"), help="two stereo videos")
+    source.add_argument("--video-sbs", metavar="VIDEO", help="one side-by-side stereo video")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
+    model = parser.add_argument_group("model")
+    model.add_argument("--model", default="fast_acvnet_plus", help="registered model name")
+    model.add_argument("--checkpoint", help="checkpoint file (default: the bundled weights)")
+    model.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, …")
+    model.add_argument("--max-disp", default="192", help="maximum disparity (default 192)")
+    model.add_argument("--precision", default="fp32", help="fp32, fp16 or bf16")
+    model.add_argument("--scale", default="1.0", help="resize the pair before matching (e.g. 0.5)")
+    outputs = parser.add_argument_group("outputs")
+    outputs.add_argument("--pfm", action="store_true", help="disparity as NAME.pfm")
+    outputs.add_argument("--png16", action="store_true", help="disparity as KITTI uint16 PNG (×256) NAME.png")
+    outputs.add_argument("--npy", action="store_true", help="disparity as NAME.npy (and depth as .npy)")
+    outputs.add_argument("--color", action="store_true", help="colour-mapped disparity NAME_color.png")
+    outputs.add_argument("--confidence", action="store_true", help="confidence as gray NAME_confidence.png")
+    outputs.add_argument("--depth", action="store_true", help="depth as NAME_depth.pfm (needs a camera)")
+    outputs.add_argument("--ply", action="store_true", help="coloured point cloud NAME.ply (needs a camera)")
+    outputs.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    camera = parser.add_argument_group("camera (for --depth / --ply)")
+    camera.add_argument("--calib", help="Middlebury calib.txt or KITTI calibration file")
+    camera.add_argument("--focal", help="focal length in pixels (overrides --calib)")
+    camera.add_argument("--baseline", help="baseline, in the unit wanted for depth (overrides --calib)")
+    parser.set_defaults(func=run)
+
+
+def _number(text: str | None, option: str, kind: Callable = float) -> float | None:
+    if text is None:
+        return None
+    try:
+        value = kind(text)
+    except ValueError:
+        raise InputError(f"{option} must be a {'whole ' if kind is int else ''}number, got {text!r}") from None
+    if not np.isfinite(value) or value <= 0:
+        raise InputError(f"{option} must be positive, got {text!r}")
+    return value
+
+
+def _resolve_pairs(args: argparse.Namespace) -> list[StereoPair] | VideoPairs:
+    given = {"LEFT RIGHT": bool(args.inputs), "--left-glob/--right-glob": bool(args.left_glob or args.right_glob),
+             "--list": bool(args.list_file), "--sbs": bool(args.sbs), "--video": bool(args.video),
+             "--video-sbs": bool(args.video_sbs)}
+    chosen = [name for name, present in given.items() if present]
+    if len(chosen) != 1:
+        raise InputError(f"give exactly one input: LEFT RIGHT, --left-glob/--right-glob, --list, --sbs, "
+                         f"--video or --video-sbs (got {', '.join(chosen) or 'none'})")
+    if args.inputs:
+        if len(args.inputs) != 2:
+            raise InputError(f"give two inputs, LEFT and RIGHT (got {len(args.inputs)})")
+        return pairs_from_paths(*args.inputs)
+    if args.left_glob or args.right_glob:
+        if not (args.left_glob and args.right_glob):
+            raise InputError("--left-glob and --right-glob go together")
+        return pairs_from_globs(args.left_glob, args.right_glob)
+    if args.list_file:
+        return pairs_from_list(args.list_file)
+    if args.sbs:
+        return pairs_from_side_by_side(args.sbs)
+    return VideoPairs(args.video or [args.video_sbs])
+
+
+@dataclass(frozen=True)
+class Camera:
+    """What depth and point clouds need: focal (px), baseline (depth unit), principal point, doffs."""
+
+    focal: float
+    baseline: float
+    cx: float | None = None
+    cy: float | None = None
+    doffs: float = 0.0
+
+
+def _read_calib(path: str) -> dict:
+    from ..io import read_kitti_calib, read_middlebury_calib
+
+    if not Path(path).is_file():
+        raise InputError(f"calibration file not found: {path}")
+    text = Path(path).read_text(errors="replace")
+    return read_middlebury_calib(path) if "cam0" in text else read_kitti_calib(path)
+
+
+def _resolve_camera(args: argparse.Namespace) -> Camera | None:
+    if not (args.depth or args.ply):
+        return None
+    calib = _read_calib(args.calib) if args.calib else {}
+    focal = _number(args.focal, "--focal") or calib.get("focal")
+    baseline = _number(args.baseline, "--baseline") or calib.get("baseline")
+    if focal is None or baseline is None:
+        missing = " and ".join(f"--{name}" for name, value in (("focal", focal), ("baseline", baseline)) if value is None)
+        raise InputError(f"--depth/--ply need the camera: give {missing}, or --calib FILE")
+    return Camera(float(focal), float(baseline), calib.get("cx"), calib.get("cy"), float(calib.get("doffs", 0.0)))
+
+
+def _output_suffixes(args: argparse.Namespace) -> list[str]:
+    chosen = [flag for flag in DISPARITY_OUTPUTS if getattr(args, flag)]
+    if not (chosen or args.depth or args.ply):
+        chosen = list(DEFAULT_OUTPUTS)
+    suffixes = [DISPARITY_OUTPUTS[flag] for flag in chosen]
+    if args.depth:
+        suffixes += ["_depth.pfm"] + (["_depth.npy"] if args.npy else [])
+    if args.ply:
+        suffixes.append(".ply")
+    return suffixes
+
+
+def _prepare_output_dir(path: str) -> Path:
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder {folder}: {exc.strerror or exc}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"the output folder {folder} is not writable")
+    return folder
+
+
+def _refuse_existing(paths: Iterable[Path]) -> None:
+    existing = [path for path in paths if path.exists()]
+    if existing:
+        more = f" and {len(existing) - 1} more" if len(existing) > 1 else ""
+        raise InputError(f"{existing[0]}{more} already exist; pass --overwrite to replace them")
+
+
+def _pair_names(pairs: list[StereoPair] | VideoPairs) -> list[str]:
+    return pairs.names() if isinstance(pairs, VideoPairs) else [pair.name for pair in pairs]
+
+
+def _write_outputs(prediction, stem: Path, suffixes: list[str], camera: Camera | None) -> None:
+    from ..geometry import write_ply
+    from ..io import write_disparity, write_pfm, write_png_rgb
+    from ..visualize import colorize
+
+    writers = {
+        ".pfm": lambda path: write_disparity(path, prediction.disparity),
+        ".png": lambda path: write_disparity(path, prediction.disparity),
+        ".npy": lambda path: write_disparity(path, prediction.disparity),
+        "_color.png": lambda path: write_png_rgb(path, colorize(prediction.disparity)),
+        "_confidence.png": lambda path: write_png_rgb(path, np.clip(prediction.confidence, 0.0, 1.0)),
+    }
+    if camera is not None:
+        depth = prediction.depth(camera.focal, camera.baseline, camera.doffs)
+        writers["_depth.pfm"] = lambda path: write_pfm(path, depth)
+        writers["_depth.npy"] = lambda path: np.save(path, depth, allow_pickle=False)
+        writers[".ply"] = lambda path: write_ply(path, _points(prediction, camera), overwrite=True)
+    for suffix in suffixes:
+        writers[suffix](stem.with_name(stem.name + suffix))
+
+
+def _points(prediction, camera: Camera) -> np.ndarray:
+    from ..geometry import intrinsics_matrix
+
+    K = prediction.default_intrinsics(camera.focal)
+    if camera.cx is not None and camera.cy is not None:
+        K = intrinsics_matrix(camera.focal, camera.cx, camera.cy)
+    return prediction.point_cloud(K, camera.baseline, colors=True, doffs=camera.doffs)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ..predict import StereoMatcher
+
+    scale = _number(args.scale, "--scale")
+    max_disp = int(_number(args.max_disp, "--max-disp", int))
+    pairs = _resolve_pairs(args)
+    camera = _resolve_camera(args)
+    suffixes = _output_suffixes(args)
+    folder = _prepare_output_dir(args.output)
+    if not args.overwrite:
+        _refuse_existing(folder / f"{name}{suffix}" for name in _pair_names(pairs) for suffix in suffixes)
+    matcher = StereoMatcher(args.model, checkpoint=args.checkpoint, device=args.device,
+                            max_disp=max_disp, precision=args.precision)
+    count = 0
+    for pair in tqdm(pairs, total=len(pairs), desc="predict", unit="pair", disable=None):
+        prediction = matcher.predict(pair.left, pair.right, scale=scale)
+        _write_outputs(prediction, folder / pair.name, suffixes, camera)
+        count += 1
+    print(f"wrote {count} pair(s) to {folder} ({', '.join('NAME' + s for s in suffixes)})")
+    return 0

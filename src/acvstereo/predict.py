@@ -1,0 +1,260 @@
+"""Inference for people: ``StereoMatcher`` turns stereo images of any size and type into predictions.
+
+Input handling (the single place for it): files, PIL images, numpy arrays and tensors are converted by
+``acvstereo.io`` to float RGB in [0, 1] (grayscale/IR replicated, 16-bit scaled, alpha dropped), then
+ImageNet-normalised. The pair is padded to the model's ``input_multiple`` on the **top and right with
+zeros after normalisation** — the padding of the authors' KITTI test script, i.e. what the released
+KITTI checkpoints were evaluated with; a zero (mean-colour) border is featureless in both views, so it
+adds no false matches, and rows/columns added at the top/right are cropped off the output exactly.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .checkpoint import CheckpointError
+from .errors import InputError
+from .geometry import disparity_to_depth, intrinsics_matrix, point_cloud
+from .registry import create_model, model_entry
+from .visualize import colorize
+
+__all__ = ["StereoMatcher", "Prediction", "bundled_checkpoint", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+# Below this the 1/4-resolution cost volume has fewer than 4 pixels a side: nothing left to match.
+MIN_SIDE = 16
+PRECISIONS = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
+
+
+def bundled_checkpoint(model: str) -> Path:
+    """Where the package keeps the bundled weights of ``model`` (``acvstereo/weights/<model>.safetensors``)."""
+    return Path(str(resources.files("acvstereo"))) / "weights" / f"{model}.safetensors"
+
+
+def _resolve_checkpoint(model: str, checkpoint: str | os.PathLike | None) -> Path:
+    if checkpoint is not None:
+        return Path(checkpoint)
+    bundled = bundled_checkpoint(model)
+    if not bundled.is_file():
+        raise CheckpointError(
+            f"a checkpoint is required: no weights are bundled for {model!r} ({bundled} is absent); "
+            f"pass checkpoint=PATH / --checkpoint PATH, e.g. the authors' released checkpoint"
+        )
+    return bundled
+
+
+def _resolve_device(device: str | torch.device) -> torch.device:
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise InputError(f"unknown device {device!r} (use e.g. 'cpu', 'cuda', 'cuda:1', 'mps')") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device {device} requested but CUDA is not available here")
+    return device
+
+
+@dataclass
+class Prediction:
+    """The result for one stereo pair, at the input's size and in input pixels.
+
+    ``disparity``: float32 H×W; ``confidence``: float32 H×W in [0, 1] (the model's own estimate);
+    ``image``: the left image as float RGB H×W×3 in [0, 1] (colours the point cloud).
+    """
+
+    disparity: np.ndarray
+    confidence: np.ndarray
+    image: np.ndarray
+
+    def depth(self, focal_px: float, baseline: float, doffs: float = 0.0) -> np.ndarray:
+        """Depth in the unit of ``baseline`` (0 where the disparity is invalid); see ``geometry``."""
+        return disparity_to_depth(self.disparity, focal_px, baseline, doffs)
+
+    def point_cloud(self, K: np.ndarray, baseline: float, colors: bool = True, doffs: float = 0.0) -> np.ndarray:
+        """N×6 ``(X, Y, Z, R, G, B)`` points (N×3 without ``colors``); invalid disparities dropped."""
+        return point_cloud(self.disparity, K, baseline, self.image if colors else None, doffs)
+
+    def colorize(self, vmin: float | None = None, vmax: float | None = None, cmap: str = "turbo") -> np.ndarray:
+        """The disparity as an H×W×3 uint8 colour picture (see ``visualize.colorize``)."""
+        return colorize(self.disparity, vmin, vmax, cmap)
+
+    def default_intrinsics(self, focal_px: float) -> np.ndarray:
+        """A camera matrix with focal ``focal_px`` and the principal point at the image centre."""
+        height, width = self.disparity.shape
+        return intrinsics_matrix(focal_px, (width - 1) / 2.0, (height - 1) / 2.0)
+
+
+def _tensor_to_array(image: torch.Tensor) -> np.ndarray:
+    """A channel-first ``[C,H,W]`` / ``[H,W]`` tensor as the channel-last array io validates."""
+    array = image.detach().cpu().numpy()
+    if array.ndim == 3:
+        array = array[0] if array.shape[0] == 1 else array.transpose(1, 2, 0)
+    return array
+
+
+# PIL modes whose pixels numpy reads as an image io understands; others (palette, LA, CMYK…) -> RGB.
+_PIL_ARRAY_MODES = ("L", "RGB", "RGBA", "I;16")
+
+
+def _to_rgb(image: Any, side: str) -> np.ndarray:
+    """Any supported single image as float32 RGB H×W×3 in [0, 1]."""
+    from .io import to_float_rgb
+
+    if isinstance(image, torch.Tensor):
+        image = _tensor_to_array(image)
+    elif hasattr(image, "mode") and hasattr(image, "convert"):  # PIL.Image, without importing PIL here
+        image = np.asarray(image if image.mode in _PIL_ARRAY_MODES else image.convert("RGB"))
+    elif not isinstance(image, (np.ndarray, str, os.PathLike)):
+        raise InputError(
+            f"the {side} image must be a file path, PIL image, numpy array or tensor, got {type(image).__name__}"
+        )
+    try:
+        return to_float_rgb(image)
+    except InputError as exc:
+        raise InputError(f"{side} image: {exc}") from None
+
+
+def _is_batch(images: Any) -> bool:
+    if isinstance(images, (list, tuple)):
+        return True
+    return isinstance(images, (torch.Tensor, np.ndarray)) and images.ndim == 4
+
+
+def _as_pairs(left: Any, right: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    if _is_batch(left) != _is_batch(right):
+        raise InputError("give two single images or two batches (lists or 4-D arrays), not one of each")
+    lefts, rights = (list(left), list(right)) if _is_batch(left) else ([left], [right])
+    if len(lefts) != len(rights) or not lefts:
+        raise InputError(f"the batches must be non-empty and equally long, got {len(lefts)} and {len(rights)}")
+    pairs = [(_to_rgb(l, "left"), _to_rgb(r, "right")) for l, r in zip(lefts, rights)]
+    for index, (l, r) in enumerate(pairs):
+        if l.shape != r.shape:
+            where = f" (pair {index})" if len(pairs) > 1 else ""
+            raise InputError(
+                f"left and right images differ in size{where}: {l.shape[1]}x{l.shape[0]} vs "
+                f"{r.shape[1]}x{r.shape[0]} (width x height)"
+            )
+    return pairs
+
+
+def _check_scale(scale: float, height: int, width: int) -> tuple[int, int]:
+    """The scaled ``(H, W)``; clear errors for a bad scale or an image too small to match."""
+    try:
+        scale = float(scale)
+    except (TypeError, ValueError):
+        raise InputError(f"scale must be a number, got {scale!r}") from None
+    if not np.isfinite(scale) or scale <= 0:
+        raise InputError(f"scale must be a positive number, got {scale}")
+    scaled = round(height * scale), round(width * scale)
+    if min(scaled) < MIN_SIDE:
+        raise InputError(
+            f"image too small to match: {width}x{height} px at scale {scale:g} is "
+            f"{scaled[1]}x{scaled[0]}; each side needs at least {MIN_SIDE} px"
+        )
+    return scaled
+
+
+def _chunks(items: list, size: int) -> list[list]:
+    return [items[start:start + size] for start in range(0, len(items), size)]
+
+
+class StereoMatcher:
+    """A ready-to-use stereo model: weights loaded, eval mode, any input size and type.
+
+    >>> matcher = StereoMatcher("fast_acvnet_plus", checkpoint="generalization.ckpt")
+    >>> result = matcher.predict("left.png", "right.png")
+    >>> result.disparity.shape == result.confidence.shape   # the input's H×W
+    """
+
+    def __init__(
+        self,
+        model: str = "fast_acvnet_plus",
+        checkpoint: str | os.PathLike | None = None,
+        device: str | torch.device = "cpu",
+        max_disp: int = 192,
+        precision: str = "fp32",
+    ):
+        model_entry(model)  # an unknown name fails before any file is read
+        if precision not in PRECISIONS:
+            raise InputError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        self.device = _resolve_device(device)
+        self.precision = precision
+        network = create_model(model, max_disp=max_disp, checkpoint=_resolve_checkpoint(model, checkpoint))
+        self.model = network.eval().to(self.device)
+        self.model_name = model
+        self.input_multiple = int(network.input_multiple)
+        mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
+        std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
+        self._mean, self._std = mean, std
+
+    def predict(
+        self, left: Any, right: Any, scale: float = 1.0, batch_size: int = 4
+    ) -> Prediction | list[Prediction]:
+        """Disparity and confidence for one pair (a ``Prediction``) or a batch (a list of them).
+
+        ``left``/``right``: file paths, PIL images, numpy arrays (H×W, H×W×3, H×W×4; uint8, uint16 or
+        float in [0, 1]), tensors (``[C,H,W]``/``[H,W]``, uint8 or float in [0, 1], not normalised), or
+        lists / 4-D arrays (numpy ``[B,H,W,C]``, torch ``[B,C,H,W]``) of them. ``scale`` resizes the
+        pair before matching (e.g. 0.5 for speed); the disparity is resized back to the input size and
+        multiplied by ``1/scale``, so it is always in input pixels. Equal-size pairs of a batch run
+        ``batch_size`` at a time.
+        """
+        batch = _is_batch(left)
+        pairs = _as_pairs(left, right)
+        results: list[Prediction | None] = [None] * len(pairs)
+        by_size: dict[tuple[int, ...], list[int]] = {}
+        for index, (image, _) in enumerate(pairs):
+            by_size.setdefault(image.shape, []).append(index)
+        for (height, width, _), indices in by_size.items():
+            scaled = _check_scale(scale, height, width)
+            for chunk in _chunks(indices, max(1, int(batch_size))):
+                disparity, confidence = self._match([pairs[i] for i in chunk], scaled)
+                for row, index in enumerate(chunk):
+                    results[index] = Prediction(disparity[row], confidence[row], pairs[index][0])
+        return results if batch else results[0]
+
+    def _autocast(self):
+        dtype = PRECISIONS[self.precision]
+        if dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=dtype)
+
+    def _prepare(self, images: Sequence[np.ndarray], scaled: tuple[int, int]) -> torch.Tensor:
+        """Stack, resize, normalise and pad (zeros, top/right) a batch of float RGB images."""
+        tensor = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).to(self.device)
+        if tuple(tensor.shape[-2:]) != scaled:
+            shrinking = scaled[0] < tensor.shape[-2]
+            tensor = F.interpolate(tensor, size=scaled, mode="bilinear", align_corners=False, antialias=shrinking)
+        tensor = (tensor - self._mean) / self._std
+        pad_top = -scaled[0] % self.input_multiple
+        pad_right = -scaled[1] % self.input_multiple
+        return F.pad(tensor, (0, pad_right, pad_top, 0))
+
+    @torch.inference_mode()
+    def _match(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], scaled: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Run the network on equal-size pairs; disparity and confidence ``[B,H,W]`` at the input size."""
+        left = self._prepare([l for l, _ in pairs], scaled)
+        right = self._prepare([r for _, r in pairs], scaled)
+        try:
+            with self._autocast():
+                disparity, confidence = self.model(left, right, return_confidence=True)
+        except torch.OutOfMemoryError:
+            raise InputError(
+                f"out of memory matching {scaled[1]}x{scaled[0]} px on {self.device}: "
+                f"use a smaller scale (e.g. --scale 0.5) or batch size"
+            ) from None
+        top = left.shape[-2] - scaled[0]
+        maps = torch.stack([disparity, confidence], 1).float()[:, :, top:, : scaled[1]]
+        height, width = pairs[0][0].shape[:2]
+        if (height, width) != scaled:
+            maps = F.interpolate(maps, size=(height, width), mode="bilinear", align_corners=False)
+            maps[:, 0] *= width / scaled[1]
+        return maps[:, 0].cpu().numpy(), maps[:, 1].clamp(0, 1).cpu().numpy()
