@@ -1,0 +1,48 @@
+"""Stereo data: datasets in their standard layouts and sample transforms."""
+from .datasets import (
+    ETH3D,
+    KITTI2012,
+    KITTI2015,
+    Middlebury2014,
+    SceneFlow,
+    StereoDataset,
+    StereoFolder,
+    StereoList,
+    StereoSample,
+    create_dataset,
+    list_datasets,
+)
+from .transforms import (
+    AsymmetricPhotometric,
+    BottomRightCrop,
+    CenterCrop,
+    Compose,
+    Normalize,
+    PadToMultiple,
+    PadTopRight,
+    RandomCrop,
+    RightOcclusion,
+)
+
+__all__ = [
+    "StereoSample",
+    "StereoDataset",
+    "SceneFlow",
+    "KITTI2012",
+    "KITTI2015",
+    "Middlebury2014",
+    "ETH3D",
+    "StereoFolder",
+    "StereoList",
+    "create_dataset",
+    "list_datasets",
+    "Compose",
+    "RandomCrop",
+    "CenterCrop",
+    "BottomRightCrop",
+    "PadTopRight",
+    "PadToMultiple",
+    "AsymmetricPhotometric",
+    "RightOcclusion",
+    "Normalize",
+]
