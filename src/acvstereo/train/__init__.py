@@ -1,0 +1,17 @@
+"""Training: typed configs, the released losses and schedules, a resumable (DDP) trainer."""
+from .config import ConfigError, DataConfig, StageConfig, TrainConfig, load_config, validate_config
+from .losses import multi_output_loss, reference_loss_weights
+from .trainer import Trainer, run_training
+
+__all__ = [
+    "ConfigError",
+    "DataConfig",
+    "StageConfig",
+    "TrainConfig",
+    "load_config",
+    "validate_config",
+    "multi_output_loss",
+    "reference_loss_weights",
+    "Trainer",
+    "run_training",
+]

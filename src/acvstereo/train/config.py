@@ -1,0 +1,390 @@
+"""Training configuration: typed dataclasses read from YAML, ``--set key=value`` overrides, and the
+checks that run before any training step (so a typo fails in a second, not after an epoch).
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from ..errors import AcvStereoError
+from .losses import reference_loss_weights
+
+__all__ = [
+    "ConfigError",
+    "DataConfig",
+    "StageConfig",
+    "TrainConfig",
+    "MAX_DISP_MULTIPLE",
+    "shipped_configs",
+    "resolve_config_path",
+    "apply_overrides",
+    "config_from_dict",
+    "load_config",
+    "validate_config",
+    "config_to_dict",
+]
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+AMP_MODES = ("none", "bf16", "fp16")
+DEVICES = ("auto", "cpu", "cuda")
+SYNTHETIC = "synthetic"
+
+# max_disp must be a multiple of this for the model's volumes to survive its down/up-sampling:
+# ACVNet's hourglasses halve the 1/4 volume's D twice and the attention block cuts the 1/16 D into
+# windows of 4 without padding (D/4 % 16 == 0); Fast-ACVNet's 1/8 volume (Fast+: 1/4) goes down to
+# 1/32 through stride-2 convolutions that transposed convolutions must undo exactly.
+MAX_DISP_MULTIPLE = {"acvnet": 64, "acvnet_small": 64, "fast_acvnet": 32, "fast_acvnet_plus": 32}
+
+
+class ConfigError(AcvStereoError, ValueError):
+    """A training configuration that cannot be used (the message names the key)."""
+
+
+@dataclass
+class DataConfig:
+    """A dataset: ``synthetic`` (the built-in generator) or a name known to ``acvstereo.data``."""
+
+    name: str = SYNTHETIC
+    root: str | None = None
+    split: str = "train"
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class StageConfig:
+    """One training stage; stages run in order, each starting from the previous stage's weights."""
+
+    name: str = "full"
+    epochs: int = 1
+    lr: float = 1e-3
+    lr_milestones: list[int] = field(default_factory=list)
+    lr_gamma: float = 0.5
+    attention_only: bool = False
+    freeze_attention: bool = False
+    loss_weights: list[float] | None = None
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run needs. ``batch_size`` is the global batch (split over processes)."""
+
+    model: str
+    stages: list[StageConfig]
+    train_data: DataConfig = field(default_factory=DataConfig)
+    max_disp: int = 192
+    model_options: dict[str, Any] = field(default_factory=dict)
+    val_data: DataConfig | None = None
+    batch_size: int = 4
+    num_workers: int = 0
+    steps_per_epoch: int | None = None
+    val_max_samples: int | None = None
+    seed: int = 0
+    device: str = "auto"
+    amp: str = "none"
+    grad_clip: float | None = None
+    sync_bn: bool = False
+    freeze_bn: bool = False
+    init_checkpoint: str | None = None
+    val_every_epochs: int = 1
+    save_every_steps: int = 0
+    keep_every_epochs: int = 0
+    log_every_steps: int = 10
+    log_images: int = 1
+    out_dir: str = "runs/train"
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def shipped_configs() -> list[str]:
+    """Names of the configs shipped in ``acvstereo/configs`` (usable as ``--config NAME``)."""
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def resolve_config_path(source: str | os.PathLike) -> Path:
+    """A config file path, or the shipped config called ``source`` (with or without ``.yaml``)."""
+    path = Path(source)
+    if path.is_file():
+        return path
+    shipped = CONFIG_DIR / f"{path.name.removesuffix('.yaml')}.yaml"
+    if path.parent == Path(".") and shipped.is_file():
+        return shipped
+    names = shipped_configs()
+    hint = _suggest(path.stem, names)
+    raise ConfigError(f"config not found: {source} (neither a file nor a shipped config{hint}; "
+                      f"shipped: {', '.join(names)})")
+
+
+def _suggest(word: str, choices: Iterable[str]) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.5)
+    return f", did you mean {close[0]!r}?" if close else ""
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """Apply ``key.sub.0=value`` overrides (values parsed as YAML) to a raw config dict, in place."""
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set expects key=value, got {item!r}")
+        parts = key.strip().split(".")
+        node: Any = raw
+        for depth, part in enumerate(parts[:-1]):
+            node = _child(node, part, ".".join(parts[: depth + 1]))
+        _assign(node, parts[-1], _parse_value(text), key.strip())
+    return raw
+
+
+def _child(node: Any, part: str, where: str) -> Any:
+    if isinstance(node, list):
+        return node[_list_index(node, part, where)]
+    if not isinstance(node, dict):
+        raise ConfigError(f"--set {where}: {where.rpartition('.')[0]} is not a mapping")
+    if node.get(part) is None:
+        node[part] = {}
+    return node[part]
+
+
+def _assign(node: Any, part: str, value: Any, where: str) -> None:
+    if isinstance(node, list):
+        node[_list_index(node, part, where)] = value
+    elif isinstance(node, dict):
+        node[part] = value
+    else:
+        raise ConfigError(f"--set {where}: {where.rpartition('.')[0]} is not a mapping")
+
+
+def _list_index(node: list, part: str, where: str) -> int:
+    if not part.isdigit() or int(part) >= len(node):
+        raise ConfigError(f"--set {where}: {part!r} is not an index of a list of {len(node)} items")
+    return int(part)
+
+
+def load_config(source: str | os.PathLike, overrides: Iterable[str] = ()) -> TrainConfig:
+    """Read a YAML config (a path or a shipped name), apply overrides and return the typed config.
+
+    Types and key names are checked here; :func:`validate_config` checks the values.
+    """
+    path = resolve_config_path(source)
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {' '.join(str(exc).split())}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path} must hold a mapping of config keys, not {type(raw).__name__}")
+    return config_from_dict(apply_overrides(raw, overrides))
+
+
+# ----------------------------------------------------------------------------- typing
+
+
+def config_from_dict(raw: Mapping[str, Any]) -> TrainConfig:
+    """Build a :class:`TrainConfig` from plain data, with a clear error for any wrong key or type."""
+    return _build(TrainConfig, raw, "config")
+
+
+def _build(cls: type, raw: Any, where: str) -> Any:
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{where} must be a mapping, got {_describe(raw)}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in raw:
+        if key not in names:
+            raise ConfigError(f"unknown key {_join(where, key)!r}{_suggest(str(key), names)}")
+    missing = [f.name for f in dataclasses.fields(cls) if f.name not in raw and _required(f)]
+    if missing:
+        raise ConfigError(f"missing key {_join(where, missing[0])!r}")
+    values = {key: _coerce(value, hints[key], _join(where, key)) for key, value in raw.items()}
+    return cls(**values)
+
+
+def _join(where: str, key: str) -> str:
+    return key if where == "config" else f"{where}.{key}"
+
+
+def _required(f: dataclasses.Field) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
+def _describe(value: Any) -> str:
+    return f"{type(value).__name__} {value!r}"
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _coerce(value, inner, where)
+    if dataclasses.is_dataclass(annotation):
+        return _build(annotation, value, where)
+    if origin is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{where} must be a list, got {_describe(value)}")
+        return [_coerce(item, args[0], f"{where}.{i}") for i, item in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where} must be a mapping, got {_describe(value)}")
+        return dict(value)
+    return _scalar(value, annotation, where)
+
+
+def _scalar(value: Any, annotation: Any, where: str) -> Any:
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+    elif annotation is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif annotation is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        # YAML 1.1 reads ``1e-3`` (no dot) as a string; accept any number written as text.
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                pass
+    elif annotation is str:
+        if isinstance(value, str):
+            return value
+    elif annotation is Any:
+        return value
+    raise ConfigError(f"{where} must be {getattr(annotation, '__name__', annotation)}, "
+                      f"got {_describe(value)}")
+
+
+def config_to_dict(config: TrainConfig) -> dict[str, Any]:
+    """Plain-data form of a config (what checkpoints and ``config.yaml`` in the run folder hold)."""
+    return dataclasses.asdict(config)
+
+
+# ----------------------------------------------------------------------------- values
+
+
+def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainConfig:
+    """Raise :class:`ConfigError` for the first value that would make training fail; return ``config``.
+
+    With ``check_paths`` dataset roots and ``init_checkpoint`` must exist.
+    """
+    _check_model(config)
+    _check_positive(config, ("batch_size", "val_every_epochs", "log_every_steps"))
+    _check_non_negative(config, ("num_workers", "save_every_steps", "keep_every_epochs", "log_images"))
+    for key in ("steps_per_epoch", "val_max_samples"):
+        if getattr(config, key) is not None and getattr(config, key) < 1:
+            raise ConfigError(f"{key} must be >= 1 (or null for no limit), got {getattr(config, key)}")
+    if config.grad_clip is not None and config.grad_clip <= 0:
+        raise ConfigError(f"grad_clip must be > 0 (or null for none), got {config.grad_clip}")
+    _check_runtime(config)
+    if not config.stages:
+        raise ConfigError("stages must list at least one training stage")
+    for index, stage in enumerate(config.stages):
+        _check_stage(config, stage, f"stages.{index}")
+    _check_data(config.train_data, "train_data", check_paths)
+    if config.val_data is not None:
+        _check_data(config.val_data, "val_data", check_paths)
+    if check_paths and config.init_checkpoint and not Path(config.init_checkpoint).is_file():
+        raise ConfigError(f"init_checkpoint not found: {config.init_checkpoint}")
+    return config
+
+
+def _check_model(config: TrainConfig) -> None:
+    from ..registry import model_entry
+
+    try:
+        model_entry(config.model)
+    except ValueError as exc:
+        raise ConfigError(f"model: {exc}") from None
+    multiple = MAX_DISP_MULTIPLE.get(config.model, 1)
+    if config.max_disp < 1 or config.max_disp % multiple:
+        lower = max(multiple, config.max_disp // multiple * multiple)
+        raise ConfigError(
+            f"max_disp {config.max_disp} does not suit {config.model!r}: it must be a positive "
+            f"multiple of {multiple} (e.g. {lower} or {lower + multiple})"
+        )
+
+
+def _check_positive(config: TrainConfig, keys: Iterable[str]) -> None:
+    for key in keys:
+        if getattr(config, key) < 1:
+            raise ConfigError(f"{key} must be >= 1, got {getattr(config, key)}")
+
+
+def _check_non_negative(config: TrainConfig, keys: Iterable[str]) -> None:
+    for key in keys:
+        if getattr(config, key) < 0:
+            raise ConfigError(f"{key} must be >= 0, got {getattr(config, key)}")
+
+
+def _check_runtime(config: TrainConfig) -> None:
+    import torch
+
+    for key, value, choices in (("device", config.device, DEVICES), ("amp", config.amp, AMP_MODES)):
+        if value not in choices:
+            raise ConfigError(f"{key} must be one of {', '.join(choices)}, got {value!r}"
+                              f"{_suggest(value, choices)}")
+    on_cuda = config.device == "cuda" or (config.device == "auto" and torch.cuda.is_available())
+    if config.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device is 'cuda' but no CUDA device is available (use device: cpu)")
+    if config.amp == "fp16" and not on_cuda:
+        raise ConfigError("amp 'fp16' needs a CUDA device; use amp: bf16 on the CPU")
+    if config.sync_bn and not on_cuda:
+        raise ConfigError("sync_bn needs CUDA (SyncBatchNorm does not run on the CPU); "
+                          "use freeze_bn or plain BatchNorm")
+
+
+def _check_stage(config: TrainConfig, stage: StageConfig, where: str) -> None:
+    if stage.epochs < 1:
+        raise ConfigError(f"{where}.epochs must be >= 1, got {stage.epochs}")
+    if stage.lr <= 0:
+        raise ConfigError(f"{where}.lr must be > 0, got {stage.lr}")
+    if not 0 < stage.lr_gamma <= 1:
+        raise ConfigError(f"{where}.lr_gamma must be in (0, 1] (0.5 halves, 0.1 divides by 10), "
+                          f"got {stage.lr_gamma}")
+    if stage.lr_milestones != sorted(set(stage.lr_milestones)) or any(m < 1 for m in stage.lr_milestones):
+        raise ConfigError(f"{where}.lr_milestones must be increasing positive epochs, "
+                          f"got {stage.lr_milestones}")
+    if stage.attention_only and stage.freeze_attention:
+        raise ConfigError(f"{where}: attention_only and freeze_attention exclude each other")
+    reference = reference_loss_weights(config.model, stage.attention_only, stage.freeze_attention)
+    known_family = reference_loss_weights(config.model) is not None
+    if known_family and reference is None:
+        raise ConfigError(f"{where}: {config.model!r} has no freeze_attention training mode")
+    if stage.loss_weights is None:
+        if reference is None:
+            raise ConfigError(f"{where}.loss_weights must be given for model {config.model!r}")
+    elif reference is not None and len(stage.loss_weights) != len(reference):
+        raise ConfigError(
+            f"{where}.loss_weights has {len(stage.loss_weights)} weights but {config.model!r} returns "
+            f"{len(reference)} outputs in this stage (released weights: {list(reference)})"
+        )
+
+
+def _check_data(data: DataConfig, where: str, check_paths: bool) -> None:
+    if data.name == SYNTHETIC:
+        return
+    from ..data import datasets
+
+    known = datasets.list_datasets()
+    if data.name not in known:
+        raise ConfigError(f"{where}.name: unknown dataset {data.name!r}{_suggest(data.name, known)}; "
+                          f"known: {', '.join([SYNTHETIC, *known])}")
+    if data.root is None:
+        raise ConfigError(f"{where}.root must be set for dataset {data.name!r}")
+    if check_paths and not Path(data.root).is_dir():
+        raise ConfigError(f"{where}.root: dataset root not found: {data.root}")

@@ -1,0 +1,102 @@
+"""What a training run shows: TensorBoard scalars and images, ``metrics.jsonl``, one line per epoch.
+
+Only the main process (rank 0) writes; on the others every method is a no-op.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+__all__ = ["RunLog", "format_epoch_summary", "disparity_panels"]
+
+
+def disparity_panels(prediction: torch.Tensor, gt: torch.Tensor) -> dict[str, np.ndarray]:
+    """``HxWx3`` uint8 pictures of a prediction: colour disparity, ground truth (same scale), error map."""
+    from ..visualize import colorize, error_map
+
+    pred, truth = prediction.detach().float().cpu().numpy(), gt.detach().float().cpu().numpy()
+    valid = truth > 0
+    vmax = float(truth[valid].max()) if valid.any() else float(pred.max())
+    return {
+        "disparity": colorize(pred, vmin=0.0, vmax=vmax),
+        "ground_truth": colorize(truth, vmin=0.0, vmax=vmax),
+        "error": error_map(pred, truth),
+    }
+
+
+def _fmt(value: float, spec: str) -> str:
+    return "n/a" if value is None or math.isnan(value) else format(value, spec)
+
+
+def format_epoch_summary(
+    stage: str, epoch: int, epochs: int, step: int, train: Mapping[str, float],
+    val: Mapping[str, float] | None, lr: float, seconds: float,
+) -> str:
+    """The one-line epoch summary, e.g. ``[full] epoch 3/64 step 300 loss 1.23 EPE 2.1 ...``."""
+    line = (f"[{stage}] epoch {epoch}/{epochs} step {step} loss {_fmt(train.get('loss'), '.4f')} "
+            f"EPE {_fmt(train.get('epe'), '.3f')} lr {lr:.2e}")
+    if val:
+        line += f" | val EPE {_fmt(val.get('epe'), '.3f')} D1 {_fmt(val.get('d1'), '.2f')}%"
+    return f"{line} | {seconds:.1f} s"
+
+
+class RunLog:
+    """TensorBoard + ``metrics.jsonl`` + printed summaries of one run (rank 0 only).
+
+    On resume, ``purge_step`` drops TensorBoard events logged after the checkpoint, and the jsonl
+    file gets a ``{"event": "resume"}`` record: entries after it supersede those of the same steps.
+    """
+
+    def __init__(self, out_dir: Path, enabled: bool, purge_step: int | None = None) -> None:
+        self.enabled = enabled
+        self.writer = None
+        self.jsonl = None
+        if not enabled:
+            return
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(log_dir=str(out_dir / "tensorboard"), purge_step=purge_step)
+        self.jsonl = open(out_dir / "metrics.jsonl", "a", encoding="utf-8")
+        if purge_step is not None:
+            self.record({"event": "resume", "step": purge_step})
+
+    def record(self, entry: Mapping[str, Any]) -> None:
+        """Append one JSON record (and flush, so a killed run keeps what it logged)."""
+        if self.jsonl is not None:
+            self.jsonl.write(json.dumps({"time": round(time.time(), 3), **entry}) + "\n")
+            self.jsonl.flush()
+
+    def scalars(self, prefix: str, values: Mapping[str, float], step: int) -> None:
+        """TensorBoard scalars ``prefix/name`` and a jsonl record of them."""
+        if not self.enabled:
+            return
+        for name, value in values.items():
+            self.writer.add_scalar(f"{prefix}/{name}", value, step)
+        self.record({"kind": prefix, "step": step, **values})
+
+    def images(self, tag: str, panels: Mapping[str, np.ndarray], step: int) -> None:
+        """TensorBoard ``HxWx3`` images ``tag/name``."""
+        if self.enabled:
+            for name, image in panels.items():
+                self.writer.add_image(f"{tag}/{name}", image, step, dataformats="HWC")
+
+    def line(self, text: str) -> None:
+        """Print a summary line (through tqdm, so progress bars stay intact)."""
+        if self.enabled:
+            from tqdm import tqdm
+
+            tqdm.write(text)
+            self.record({"event": "summary", "text": text})
+
+    def close(self) -> None:
+        """Flush and close the files."""
+        if self.writer is not None:
+            self.writer.close()
+        if self.jsonl is not None:
+            self.jsonl.close()

@@ -1,0 +1,422 @@
+"""The training loop: staged schedules, Adam with epoch milestones, AMP, clipping, DDP, resumable.
+
+Stages run in order; each builds the model in its mode (attention only, frozen attention, complete)
+and starts from the previous stage's weights, loading the keys that match (as the released scripts'
+non-strict ``--loadckpt`` does). A checkpoint holds the model (``{'model': state_dict}``, what the
+registry loads), the optimiser, the AMP scaler, the position (stage, epoch, batch, step), the RNG
+states and the config; data order and augmentation are functions of (seed, stage, epoch, index), so
+a resumed run continues the uninterrupted run's curve exactly.
+"""
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import yaml
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+
+from .. import metrics
+from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
+from ..models._checks import padded_size
+from ..registry import create_model
+from .config import StageConfig, TrainConfig, config_to_dict, validate_config
+from .data import SeededSamples, as_sample, build_dataset
+from .distributed import (
+    DistributedContext,
+    ResumableDistributedSampler,
+    all_reduce_sum,
+    barrier,
+    gather_objects,
+    init_distributed,
+    shutdown_distributed,
+    unwrap_model,
+    wrap_model,
+)
+from .losses import multi_output_loss, reference_loss_weights
+from .observe import RunLog, disparity_panels, format_epoch_summary
+
+__all__ = ["Progress", "Trainer", "lr_at_epoch", "find_resume_checkpoint", "run_training"]
+
+LAST = "last.ckpt"
+BEST = "best.ckpt"
+AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+@dataclass
+class Progress:
+    """Where a run is: ``batch`` batches of epoch ``epoch`` of stage ``stage`` are done."""
+
+    stage: int = 0
+    epoch: int = 0
+    batch: int = 0
+    global_step: int = 0
+    best_epe: float = math.inf
+    weights_stage: int = -1  # the stage whose training produced the weights (-1: none yet)
+
+
+def lr_at_epoch(stage: StageConfig, epoch: int) -> float:
+    """The learning rate of 0-based ``epoch``: ``lr * lr_gamma ** (milestones <= epoch)``.
+
+    The released ``adjust_learning_rate`` rule; being a function of the epoch, it needs no state.
+    """
+    return stage.lr * stage.lr_gamma ** sum(epoch >= milestone for milestone in stage.lr_milestones)
+
+
+def find_resume_checkpoint(resume: str | None, out_dir: Path) -> Path | None:
+    """The checkpoint ``--resume`` names: a path, ``auto`` (``OUT/last.ckpt`` if present) or None."""
+    if resume is None:
+        return None
+    if resume == "auto":
+        last = out_dir / LAST
+        return last if last.is_file() else None
+    path = Path(resume)
+    if not path.is_file():
+        raise CheckpointError(f"--resume: checkpoint not found: {path}")
+    return path
+
+
+def capture_rng() -> dict[str, Any]:
+    """Torch, numpy, python (and CUDA) RNG states as plain tensors/lists (``weights_only``-safe)."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)],
+        "python": list(random.getstate()),
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    """Undo :func:`capture_rng`."""
+    torch.set_rng_state(state["torch"])
+    kind, keys, pos, has_gauss, gauss = state["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
+    version, internal, gauss_next = state["python"]
+    random.setstate((version, tuple(internal), gauss_next))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+def _freeze_batchnorm(model: nn.Module) -> None:
+    """BatchNorm in eval mode: running statistics instead of batch statistics (weights still learn)."""
+    for module in model.modules():
+        if isinstance(module, nn.modules.batchnorm._BatchNorm):
+            module.eval()
+
+
+def _load_matching(model: nn.Module, state: dict[str, torch.Tensor]) -> None:
+    own = model.state_dict()
+    model.load_state_dict({k: v for k, v in state.items() if k in own and own[k].shape == v.shape},
+                          strict=False)
+
+
+def _main_output(outputs: Sequence[torch.Tensor], gt: torch.Tensor, weights: Sequence[float]) -> int:
+    """Index of the final prediction: the full-resolution output with the largest loss weight."""
+    return max(range(len(outputs)), key=lambda i: (outputs[i].shape[-2:] == gt.shape[-2:], weights[i]))
+
+
+class Trainer:
+    """Runs a :class:`TrainConfig` into ``out_dir``; ``train_set``/``val_set`` replace the configured
+    datasets (any Dataset of ``(left, right, disparity, ...)`` samples)."""
+
+    def __init__(self, config: TrainConfig, out_dir: str | Path, context: DistributedContext,
+                 *, train_set: Dataset | None = None, val_set: Dataset | None = None) -> None:
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.context = context
+        self.device = context.device
+        if config.batch_size % context.world_size:
+            raise ValueError(f"batch_size {config.batch_size} is not divisible by the "
+                             f"{context.world_size} processes")
+        self.rank_batch = config.batch_size // context.world_size
+        dataset = train_set if train_set is not None else build_dataset(config.train_data)
+        self.train_set = SeededSamples(dataset, config.seed)
+        if len(self.train_set) < config.batch_size:
+            raise ValueError(f"the training set has {len(self.train_set)} samples, fewer than one "
+                             f"batch of {config.batch_size}")
+        if val_set is None and config.val_data is not None:
+            val_set = build_dataset(config.val_data)
+        self.val_set = val_set
+        self.sampler = ResumableDistributedSampler(
+            self.train_set, num_replicas=context.world_size, rank=context.rank, shuffle=True,
+            seed=config.seed)
+        self.loader = DataLoader(self.train_set, batch_size=self.rank_batch, sampler=self.sampler,
+                                 num_workers=config.num_workers, drop_last=True,
+                                 pin_memory=self.device.type == "cuda")
+        self.progress = Progress()
+        self.resume_path: Path | None = None
+        self.resume_state: dict[str, Any] | None = None
+        self.carried_state: dict[str, torch.Tensor] | None = None
+        self.log: RunLog | None = None
+
+    # ------------------------------------------------------------------ public
+
+    def fit(self, resume: Path | None = None) -> dict[str, Any]:
+        """Train every remaining stage; return the final progress and last validation metrics."""
+        self._start(resume)
+        last_val: dict[str, float] = {}
+        try:
+            for stage_index in range(self.progress.stage, len(self.config.stages)):
+                last_val = self._run_stage(stage_index) or last_val
+        finally:
+            self.log.close()
+        return {"progress": asdict(self.progress), "val": last_val}
+
+    def epoch_batches(self) -> int:
+        """Batches per epoch: the whole (per-process) sampler share, capped by ``steps_per_epoch``."""
+        full = self.sampler.num_samples // self.rank_batch
+        cap = self.config.steps_per_epoch
+        return full if cap is None else min(full, cap)
+
+    # ------------------------------------------------------------------ set-up
+
+    def _start(self, resume: Path | None) -> None:
+        if resume is None:
+            self._check_fresh_out_dir()
+            _seed_everything(self.config.seed)
+        else:
+            self._restore(resume)
+        if self.context.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            (self.out_dir / "config.yaml").write_text(yaml.safe_dump(config_to_dict(self.config),
+                                                                     sort_keys=False))
+        barrier(self.context)
+        purge = self.progress.global_step if resume is not None else None
+        self.log = RunLog(self.out_dir, self.context.is_main, purge_step=purge)
+
+    def _check_fresh_out_dir(self) -> None:
+        taken = [name for name in (LAST, "config.yaml") if (self.out_dir / name).exists()]
+        if taken:
+            raise FileExistsError(f"{self.out_dir} already holds a training run ({taken[0]}); "
+                                  f"continue it with --resume auto or choose another --out")
+
+    def _restore(self, path: Path) -> None:
+        state = read_checkpoint(path)
+        if "progress" not in state:
+            raise CheckpointError(f"{path} is not a training checkpoint (no 'progress'); use it as "
+                                  f"init_checkpoint instead")
+        self.progress = Progress(**state["progress"])
+        saved_world = int(state.get("world_size", 1))
+        if self.progress.batch and saved_world != self.context.world_size:
+            raise ValueError(f"{path} was saved mid-epoch by {saved_world} processes; resume it with "
+                             f"the same number (not {self.context.world_size})")
+        self.resume_path, self.resume_state = path, state
+        restore_rng(state["rng"])
+
+    def _build_model(self, stage_index: int) -> tuple[nn.Module, bool]:
+        """The stage's model with its starting weights; True if they continue that same stage."""
+        stage = self.config.stages[stage_index]
+        model = create_model(self.config.model, max_disp=self.config.max_disp,
+                             attention_only=stage.attention_only, freeze_attention=stage.freeze_attention,
+                             **self.config.model_options).to(self.device)
+        resuming = self.resume_state is not None and self.progress.weights_stage >= 0
+        same_stage = resuming and self.progress.weights_stage == stage_index
+        if resuming:
+            load_checkpoint(model, self.resume_path, strict=same_stage)
+        elif self.carried_state is not None:
+            _load_matching(model, self.carried_state)
+        elif self.config.init_checkpoint:
+            load_checkpoint(model, self.config.init_checkpoint, strict=False)
+        return model, same_stage
+
+    # ------------------------------------------------------------------ stages and epochs
+
+    def _run_stage(self, stage_index: int) -> dict[str, float]:
+        config, stage = self.config, self.config.stages[stage_index]
+        model, same_stage = self._build_model(stage_index)
+        train_model = wrap_model(model, self.context, sync_bn=config.sync_bn)
+        optimizer = torch.optim.Adam(train_model.parameters(), lr=stage.lr, betas=(0.9, 0.999))
+        scaler = torch.amp.GradScaler(self.device.type, enabled=config.amp == "fp16")
+        if same_stage:
+            optimizer.load_state_dict(self.resume_state["optimizer"])
+            scaler.load_state_dict(self.resume_state["scaler"])
+        else:
+            self.progress.best_epe = math.inf  # best.ckpt tracks the best of the current stage
+        self.resume_state = None
+        self.progress.weights_stage = stage_index
+        weights = stage.loss_weights or list(
+            reference_loss_weights(config.model, stage.attention_only, stage.freeze_attention))
+        val: dict[str, float] = {}
+        for epoch in range(self.progress.epoch, stage.epochs):
+            started = time.time()
+            train_stats = self._train_epoch(stage_index, epoch, train_model, optimizer, scaler, weights)
+            self.progress.epoch, self.progress.batch = epoch + 1, 0
+            val = self._maybe_validate(unwrap_model(train_model), epoch, stage.epochs)
+            last_epoch = epoch + 1 == stage.epochs
+            self._epoch_checkpoints(train_model, optimizer, scaler, val, epoch, last_epoch)
+            self.log.line(format_epoch_summary(stage.name, epoch + 1, stage.epochs,
+                                               self.progress.global_step, train_stats, val,
+                                               lr_at_epoch(stage, epoch), time.time() - started))
+        self.carried_state = {k: v.detach().clone() for k, v in unwrap_model(train_model).state_dict().items()}
+        return val
+
+    def _train_epoch(self, stage_index: int, epoch: int, train_model: nn.Module,
+                     optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler,
+                     weights: Sequence[float]) -> dict[str, float]:
+        from tqdm import tqdm
+
+        config, stage = self.config, self.config.stages[stage_index]
+        train_model.train()
+        if config.freeze_bn:
+            _freeze_batchnorm(train_model)
+        lr = lr_at_epoch(stage, epoch)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        run_epoch = sum(s.epochs for s in config.stages[:stage_index]) + epoch
+        self.train_set.set_epoch(stage_index, epoch)
+        self.sampler.set_position(run_epoch, self.progress.batch * self.rank_batch)
+        total = self.epoch_batches()
+        sums = {"loss": 0.0, "epe": 0.0, "n": 0}
+        bar = tqdm(total=total, initial=self.progress.batch, disable=not self.context.is_main,
+                   desc=f"{stage.name} {epoch + 1}/{stage.epochs}", dynamic_ncols=True, leave=False)
+        for left, right, gt in self.loader:
+            if self.progress.batch >= total:
+                break
+            loss, terms, epe = self._step(train_model, optimizer, scaler, weights, left, right, gt)
+            self.progress.batch += 1
+            self.progress.global_step += 1
+            sums["loss"] += loss
+            sums["epe"] += epe if not math.isnan(epe) else 0.0
+            sums["n"] += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss:.3f}", epe=f"{epe:.2f}")
+            self._log_step(loss, terms, epe, lr)
+            if config.save_every_steps and self.progress.global_step % config.save_every_steps == 0:
+                self._save(LAST, train_model, optimizer, scaler)
+        bar.close()
+        count = max(sums["n"], 1)
+        return {"loss": sums["loss"] / count, "epe": sums["epe"] / count}
+
+    def _step(self, train_model: nn.Module, optimizer: torch.optim.Optimizer,
+              scaler: torch.amp.GradScaler, weights: Sequence[float], left: torch.Tensor,
+              right: torch.Tensor, gt: torch.Tensor) -> tuple[float, list[float], float]:
+        config = self.config
+        left, right, gt = (t.to(self.device, non_blocking=True) for t in (left, right, gt))
+        with torch.autocast(self.device.type, dtype=AMP_DTYPES.get(config.amp), enabled=config.amp != "none"):
+            outputs = train_model(left, right)
+        outputs = [output.float() for output in outputs]
+        loss, terms = multi_output_loss(outputs, gt, weights, config.max_disp)
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        if config.grad_clip is not None:
+            scaler.unscale_(optimizer)
+            nn.utils.clip_grad_norm_(train_model.parameters(), config.grad_clip)
+        scaler.step(optimizer)
+        scaler.update()
+        main = outputs[_main_output(outputs, gt, weights)]
+        epe = metrics.epe(main, gt, max_disp=config.max_disp)
+        return loss.item(), [term.item() for term in terms], epe
+
+    def _log_step(self, loss: float, terms: list[float], epe: float, lr: float) -> None:
+        """Every ``log_every_steps``: the values averaged over the processes, to TensorBoard/jsonl."""
+        if self.progress.global_step % self.config.log_every_steps:
+            return
+        values = torch.tensor([loss, epe, *terms], dtype=torch.float64, device=self.device)
+        values = (all_reduce_sum(values, self.context) / self.context.world_size).tolist()
+        scalars = {"loss": values[0], "epe": values[1], "lr": lr}
+        scalars.update({f"loss_out{i}": term for i, term in enumerate(values[2:])})
+        self.log.scalars("train", scalars, self.progress.global_step)
+
+    # ------------------------------------------------------------------ validation
+
+    def _maybe_validate(self, model: nn.Module, epoch: int, epochs: int) -> dict[str, float]:
+        due = (epoch + 1) % self.config.val_every_epochs == 0 or epoch + 1 == epochs
+        if self.val_set is None or not due:
+            return {}
+        return self.validate(model)
+
+    def validate(self, model: nn.Module) -> dict[str, float]:
+        """Per-image mean EPE/D1/thresN over the validation set (shared across processes)."""
+        model.eval()
+        limit = min(len(self.val_set), self.config.val_max_samples or len(self.val_set))
+        tallies, pictures = [], []
+        with torch.no_grad():
+            for index in range(self.context.rank, limit, self.context.world_size):
+                left, right, gt = as_sample(self.val_set[index])
+                prediction = self._predict(model, left[None], right[None])[0].cpu()
+                tallies.append(metrics.standard_tally(prediction, gt, max_disp=self.config.max_disp))
+                if self.context.is_main and len(pictures) < self.config.log_images:
+                    pictures.append(disparity_panels(prediction, gt))
+        accumulator = metrics.MetricAccumulator()
+        for tally in (t for rank_tallies in gather_objects(tallies, self.context) for t in rank_tallies):
+            accumulator.add(tally)
+        result = accumulator.per_image_mean()
+        step = self.progress.global_step
+        self.log.scalars("val", result, step)
+        for i, panels in enumerate(pictures):
+            self.log.images(f"val{i}", panels, step)
+        return result
+
+    def _predict(self, model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """Eval prediction, zero-padded on the top and right to the model's multiple (as the KITTI
+        scripts pad) and cropped back."""
+        height, width = left.shape[-2:]
+        padded_h, padded_w = padded_size(height, width, getattr(model, "input_multiple", 1))
+        pad = (0, padded_w - width, padded_h - height, 0)
+        left, right = (F.pad(t, pad).to(self.device) for t in (left, right))
+        with torch.autocast(self.device.type, dtype=AMP_DTYPES.get(self.config.amp),
+                            enabled=self.config.amp != "none"):
+            prediction = model(left, right)[0].float()
+        return prediction[:, padded_h - height:, :width]
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def _epoch_checkpoints(self, train_model: nn.Module, optimizer: torch.optim.Optimizer,
+                           scaler: torch.amp.GradScaler, val: dict[str, float], epoch: int,
+                           last_epoch: bool) -> None:
+        stage = self.config.stages[self.progress.stage]
+        epe = val.get("epe", math.nan)
+        if not math.isnan(epe) and epe < self.progress.best_epe:
+            self.progress.best_epe = epe
+            self._save(BEST, train_model, optimizer, scaler)
+        every = self.config.keep_every_epochs
+        if (every and (epoch + 1) % every == 0) or last_epoch:
+            self._save(f"stage{self.progress.stage + 1}_{stage.name}_epoch{epoch + 1:04d}.ckpt",
+                       train_model, optimizer, scaler)
+        if last_epoch:
+            self.progress.stage, self.progress.epoch = self.progress.stage + 1, 0
+        self._save(LAST, train_model, optimizer, scaler)
+
+    def _save(self, name: str, train_model: nn.Module, optimizer: torch.optim.Optimizer,
+              scaler: torch.amp.GradScaler) -> None:
+        if self.context.is_main:
+            save_checkpoint(
+                self.out_dir / name, unwrap_model(train_model),
+                optimizer=optimizer.state_dict(), scaler=scaler.state_dict(),
+                progress=asdict(self.progress), rng=capture_rng(), config=config_to_dict(self.config),
+                model_name=self.config.model, world_size=self.context.world_size,
+                epoch=self.progress.epoch,
+            )
+        barrier(self.context)
+
+
+def run_training(config: TrainConfig, out_dir: str | Path | None = None, resume: str | None = None,
+                 *, train_set: Dataset | None = None, val_set: Dataset | None = None) -> dict[str, Any]:
+    """Validate ``config``, join torchrun's process group if there is one, and train.
+
+    ``resume`` is a checkpoint path or ``auto`` (continue ``OUT/last.ckpt`` if it exists).
+    """
+    validate_config(config, check_paths=train_set is None)
+    out = Path(out_dir or config.out_dir)
+    context = init_distributed(config.device)
+    try:
+        trainer = Trainer(config, out, context, train_set=train_set, val_set=val_set)
+        return trainer.fit(find_resume_checkpoint(resume, out))
+    finally:
+        shutdown_distributed()
