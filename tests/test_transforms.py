@@ -1,0 +1,155 @@
+"""Tests of acvstereo.data.transforms: crops, padding, photometric, occlusion, normalisation."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from acvstereo.data import transforms as T
+from acvstereo.errors import InputError
+
+
+def _sample(height: int = 20, width: int = 30):
+    """A sample whose maps encode their coordinates, so misaligned crops show."""
+    rows = torch.arange(height, dtype=torch.float32).view(-1, 1).expand(height, width)
+    cols = torch.arange(width, dtype=torch.float32).view(1, -1).expand(height, width)
+    coords = rows * 1000 + cols
+    left = torch.stack([coords, coords + 1, coords + 2])
+    right = left + 0.5
+    return left, right, coords.clone(), (coords.long() % 3 == 0)
+
+
+def _generator(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+def _assert_aligned(out):
+    left, right, disparity, valid = out
+    assert torch.equal(left[0], disparity) and torch.equal(right[0], disparity + 0.5)
+    assert torch.equal(valid, disparity.long() % 3 == 0)
+
+
+@pytest.mark.parametrize("crop", [T.RandomCrop(8, 12, generator=_generator()), T.CenterCrop(8, 12),
+                                  T.BottomRightCrop(8, 12), T.RandomCrop(8, 12, kitti_rule=True)])
+def test_crops_keep_maps_aligned(crop):
+    out = crop(*_sample())
+    assert [tuple(o.shape) for o in out] == [(3, 8, 12), (3, 8, 12), (8, 12), (8, 12)]
+    _assert_aligned(out)
+
+
+def test_fixed_crop_origins():
+    assert T.CenterCrop(8, 12)(*_sample())[2][0, 0] == 6 * 1000 + 9
+    assert T.BottomRightCrop(8, 12)(*_sample())[2][-1, -1] == 19 * 1000 + 29
+
+
+def test_crop_larger_than_sample_is_an_error():
+    with pytest.raises(InputError, match="cannot crop 8x40"):
+        T.RandomCrop(8, 40)(*_sample())
+
+
+def test_random_crop_is_deterministic_by_seed():
+    first = T.RandomCrop(8, 12, generator=_generator(3))(*_sample())[2]
+    again = T.RandomCrop(8, 12, generator=_generator(3))(*_sample())[2]
+    assert torch.equal(first, again)
+    origins = {T.RandomCrop(8, 12, generator=_generator(s))(*_sample())[2][0, 0].item() for s in range(20)}
+    assert len(origins) > 5
+
+
+def test_kitti_crop_rule_statistics():
+    # H=100, crop 10: top uniform over [0, 90] with p = 3/11, else over [30, 90].
+    crop = T.RandomCrop(10, 4, kitti_rule=True, generator=_generator(1))
+    tops = torch.tensor([crop.origin(100, 4)[0] for _ in range(6000)], dtype=torch.float32)
+    assert tops.min() >= 0 and tops.max() <= 90
+    expected_low = 3 / 11 * 30 / 91
+    assert abs((tops < 30).float().mean().item() - expected_low) < 0.02
+    plain = T.RandomCrop(10, 4, generator=_generator(1))
+    plain_tops = torch.tensor([plain.origin(100, 4)[0] for _ in range(6000)], dtype=torch.float32)
+    assert abs((plain_tops < 30).float().mean().item() - 30 / 91) < 0.03
+
+
+def test_pad_top_right_and_unpad():
+    pad = T.PadTopRight(24, 40)
+    left, right, disparity, valid = pad(*_sample())
+    assert left.shape == (3, 24, 40) and valid.shape == (24, 40)
+    assert pad.padding(20, 30) == (4, 0, 0, 10)
+    assert left[:, :4].abs().sum() == 0 and left[:, :, 30:].abs().sum() == 0 and not valid[:4].any()
+    _assert_aligned(tuple(pad.unpad(o, 20, 30) for o in (left, right, disparity, valid)))
+    with pytest.raises(InputError, match="larger"):
+        T.PadTopRight(16, 40)(*_sample())
+
+
+@pytest.mark.parametrize("anchor, expected", [("top_left", (12, 0, 2, 0)), ("top_right", (12, 0, 0, 2)),
+                                              ("bottom_right", (0, 12, 0, 2))])
+def test_pad_to_multiple(anchor, expected):
+    pad = T.PadToMultiple(16, anchor=anchor, value=-1.0)
+    assert pad.padding(20, 30) == expected
+    left, right, disparity, valid = pad(*_sample())
+    assert left.shape == (3, 32, 32) and disparity.shape == (32, 32)
+    assert (left == -1).sum() == 3 * (32 * 32 - 20 * 30) and (disparity == 0).sum() >= 32 * 32 - 20 * 30
+    _assert_aligned(tuple(pad.unpad(o, 20, 30) for o in (left, right, disparity, valid)))
+
+
+def test_pad_rejects_bad_arguments():
+    with pytest.raises(InputError, match="unknown pad anchor"):
+        T.PadToMultiple(16, anchor="middle")
+    with pytest.raises(InputError, match="positive integer"):
+        T.PadToMultiple(0)
+
+
+def _image_sample(seed: int = 0):
+    g = _generator(seed)
+    left, right = torch.rand(3, 16, 24, generator=g), torch.rand(3, 16, 24, generator=g)
+    disparity = torch.rand(16, 24, generator=g) * 10
+    return left, right, disparity, disparity > 5
+
+
+def test_photometric_keeps_range_and_is_asymmetric():
+    sample = _image_sample()
+    left, right, disparity, valid = T.AsymmetricPhotometric(generator=_generator(5))(*sample)
+    assert left.min() >= 0 and left.max() <= 1 and right.min() >= 0 and right.max() <= 1
+    assert not torch.allclose(left, sample[0]) and not torch.allclose(right, sample[1])
+    assert torch.equal(disparity, sample[2]) and torch.equal(valid, sample[3])
+    # Same input in both views, different factors per view.
+    same = T.AsymmetricPhotometric(generator=_generator(5))(sample[0], sample[0], disparity, valid)
+    assert not torch.allclose(same[0], same[1])
+
+
+def test_photometric_is_deterministic_by_seed():
+    first = T.AsymmetricPhotometric(generator=_generator(9))(*_image_sample())
+    again = T.AsymmetricPhotometric(generator=_generator(9))(*_image_sample())
+    assert all(torch.equal(a, b) for a, b in zip(first, again))
+
+
+def test_photometric_identity_factors():
+    sample = _image_sample()
+    identity = T.AsymmetricPhotometric((1, 1), (1, 1), (1, 1), (1, 1))(*sample)
+    assert torch.allclose(identity[0], sample[0], atol=1e-6) and torch.allclose(identity[1], sample[1], atol=1e-6)
+
+
+def test_right_occlusion_only_touches_right_image():
+    g = _generator(7)
+    left, right = torch.rand(3, 240, 320, generator=g), torch.rand(3, 240, 320, generator=g)
+    disparity, valid = torch.zeros(240, 320), torch.ones(240, 320, dtype=torch.bool)
+    out = T.RightOcclusion(p=1.0, generator=_generator(2))(left, right, disparity, valid)
+    assert torch.equal(out[0], left) and torch.equal(out[2], disparity) and torch.equal(out[3], valid)
+    changed = (out[1] != right).any(dim=0)
+    rows, cols = changed.any(dim=1).nonzero(), changed.any(dim=0).nonzero()
+    height, width = rows.max() - rows.min() + 1, cols.max() - cols.min() + 1
+    assert 2 * 35 - 2 <= height <= 2 * 100 and 2 * 25 - 2 <= width <= 2 * 75
+    filled = out[1][:, rows.min():rows.max() + 1, cols.min():cols.max() + 1]
+    assert torch.allclose(filled, right.mean(dim=(1, 2)).view(3, 1, 1).expand_as(filled))
+    assert torch.equal(T.RightOcclusion(p=0.0)(left, right, disparity, valid)[1], right)
+
+
+def test_right_occlusion_probability():
+    occlude = T.RightOcclusion(p=0.3, generator=_generator(4))
+    sample = _image_sample()
+    hits = sum(not torch.equal(occlude(*sample)[1], sample[1]) for _ in range(400))
+    assert 0.2 < hits / 400 < 0.4
+
+
+def test_normalize_and_compose():
+    left = torch.full((3, 2, 2), 0.5)
+    out = T.Compose([T.Normalize(), T.PadTopRight(4, 4)])(left, left, torch.ones(2, 2), torch.ones(2, 2, dtype=bool))
+    expected = (0.5 - torch.tensor(T.IMAGENET_MEAN)) / torch.tensor(T.IMAGENET_STD)
+    assert torch.allclose(out[0][:, -1, 0], expected) and out[0][:, 0, 0].abs().sum() == 0
+    assert out[2].shape == (4, 4)
