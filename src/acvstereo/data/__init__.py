@@ -1,48 +1,6 @@
 """Stereo data: datasets in their standard layouts and sample transforms."""
-from .datasets import (
-    ETH3D,
-    KITTI2012,
-    KITTI2015,
-    Middlebury2014,
-    SceneFlow,
-    StereoDataset,
-    StereoFolder,
-    StereoList,
-    StereoSample,
-    create_dataset,
-    list_datasets,
-)
-from .transforms import (
-    AsymmetricPhotometric,
-    BottomRightCrop,
-    CenterCrop,
-    Compose,
-    Normalize,
-    PadToMultiple,
-    PadTopRight,
-    RandomCrop,
-    RightOcclusion,
-)
+from . import datasets, transforms
+from .datasets import *  # noqa: F401,F403  (public names listed in datasets.__all__)
+from .transforms import *  # noqa: F401,F403  (public names listed in transforms.__all__)
 
-__all__ = [
-    "StereoSample",
-    "StereoDataset",
-    "SceneFlow",
-    "KITTI2012",
-    "KITTI2015",
-    "Middlebury2014",
-    "ETH3D",
-    "StereoFolder",
-    "StereoList",
-    "create_dataset",
-    "list_datasets",
-    "Compose",
-    "RandomCrop",
-    "CenterCrop",
-    "BottomRightCrop",
-    "PadTopRight",
-    "PadToMultiple",
-    "AsymmetricPhotometric",
-    "RightOcclusion",
-    "Normalize",
-]
+__all__ = [*datasets.__all__, *transforms.__all__]
