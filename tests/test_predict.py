@@ -87,18 +87,18 @@ def test_padding_is_zero_on_top_and_right_after_normalisation(echo):
 
 
 def test_real_model_odd_size_matches_manual_padding(matcher):
-    left, right = random_rgb(33, 65, 1), random_rgb(33, 65, 2)
+    left, right = random_rgb(17, 40, 1), random_rgb(17, 40, 2)  # padded to 32x48
     result = matcher.predict(left, right)
     mean, std = torch.tensor(IMAGENET_MEAN).view(3, 1, 1), torch.tensor(IMAGENET_STD).view(3, 1, 1)
 
     def prepare(image):
         tensor = (torch.from_numpy(image).permute(2, 0, 1).float() / 255.0 - mean) / std
-        return nn.functional.pad(tensor, (0, 15, 15, 0))[None]
+        return nn.functional.pad(tensor, (0, 8, 15, 0))[None]
 
     with torch.no_grad():
         expected, confidence = matcher.model(prepare(left), prepare(right), return_confidence=True)
-    np.testing.assert_allclose(result.disparity, expected[0, 15:, :65].numpy(), atol=1e-4)
-    np.testing.assert_allclose(result.confidence, confidence[0, 15:, :65].numpy(), atol=1e-5)
+    np.testing.assert_allclose(result.disparity, expected[0, 15:, :40].numpy(), atol=1e-4)
+    np.testing.assert_allclose(result.confidence, confidence[0, 15:, :40].numpy(), atol=1e-5)
     assert 0.0 <= result.confidence.min() and result.confidence.max() <= 1.0
 
 
