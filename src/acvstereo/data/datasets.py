@@ -76,7 +76,7 @@ class StereoDataset(Dataset):
         return len(self.samples)
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        sample = load_sample(self.samples[index])
+        sample = _load_sample(self.samples[index])
         return tuple(self.transform(*sample)) if self.transform else sample
 
     def sample_info(self, index: int) -> dict[str, Any]:
@@ -88,7 +88,7 @@ class StereoDataset(Dataset):
         return info
 
 
-def load_sample(sample: StereoSample) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _load_sample(sample: StereoSample) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Read one frame's files as ``(left, right, disparity, valid)`` tensors."""
     left, right = _image_tensor(sample.left), _image_tensor(sample.right)
     if left.shape != right.shape:
@@ -207,7 +207,8 @@ class _KittiLayout:
     object_map: str | None = None
 
 
-_KITTI2015 = _KittiLayout("KITTI 2015", "image_2", "image_3", "disp_occ_0", "disp_noc_0", KITTI2015_VAL_FRAMES, "obj_map")
+_KITTI2015 = _KittiLayout("KITTI 2015", "image_2", "image_3", "disp_occ_0", "disp_noc_0", KITTI2015_VAL_FRAMES,
+                          "obj_map")
 _KITTI2012 = _KittiLayout("KITTI 2012", "colored_0", "colored_1", "disp_occ", "disp_noc", KITTI2012_VAL_FRAMES)
 _KITTI_SPLITS = ("train", "val", "all", "test")
 
@@ -226,8 +227,8 @@ class _KITTI(StereoDataset):
         folder = root / ("testing" if split == "test" else "training")
         samples = []
         for left in sorted((folder / layout.left).glob("*_10.png")):
-            frame = int(left.name.split("_")[0])
-            if split in ("train", "val") and (frame in layout.val_frames) != (split == "val"):
+            frame = _kitti_frame(left)
+            if frame is None or (split in ("train", "val") and (frame in layout.val_frames) != (split == "val")):
                 continue
             samples.append(_kitti_sample(folder, left, layout, split != "test", disparity))
         samples = [s for s in samples if s.right.is_file() and (split == "test" or s.disparity is not None)]
@@ -236,12 +237,21 @@ class _KITTI(StereoDataset):
         super().__init__(_require_samples(samples, root, expected), transform)
 
 
+def _kitti_frame(path: Path) -> int | None:
+    """Frame number of a ``NNNNNN_10.png`` file (the first image of a KITTI pair), else None."""
+    number = path.name.removesuffix("_10.png")
+    return int(number) if number.isdigit() else None
+
+
 def _kitti_sample(folder: Path, left: Path, layout: _KittiLayout, has_gt: bool, disparity: str) -> StereoSample:
+    right = folder / layout.right / left.name
+    if not has_gt:
+        return StereoSample(left.stem, left, right)
     noc = folder / layout.disparity_noc / left.name
     occ = folder / layout.disparity_occ / left.name
-    extras = _extras(disparity_noc=noc, foreground=folder / layout.object_map / left.name if layout.object_map else None)
-    gt = _optional(occ if disparity == "occ" else noc) if has_gt else None
-    return StereoSample(left.stem, left, folder / layout.right / left.name, gt, extras if has_gt else {})
+    object_map = folder / layout.object_map / left.name if layout.object_map else None
+    return StereoSample(left.stem, left, right, _optional(occ if disparity == "occ" else noc),
+                        _extras(disparity_noc=noc, foreground=object_map))
 
 
 class KITTI2015(_KITTI):
@@ -307,8 +317,8 @@ class ETH3D(StereoDataset):
             expected = "two_view_test/<scene>/im0.png, im1.png"
         else:
             gt_dir = root / "two_view_training_gt"
-            samples = _scene_samples(root / "two_view_training", gt_dir if gt_dir.is_dir() else root / "two_view_training",
-                                     ("disp0GT.pfm",))
+            images = root / "two_view_training"
+            samples = _scene_samples(images, gt_dir if gt_dir.is_dir() else images, ("disp0GT.pfm",))
             expected = "two_view_training/<scene>/im0.png, im1.png and two_view_training_gt/<scene>/disp0GT.pfm"
         super().__init__(_require_samples(samples, root, expected), transform)
 
