@@ -22,7 +22,6 @@ __all__ = [
     "DataConfig",
     "StageConfig",
     "TrainConfig",
-    "MAX_DISP_MULTIPLE",
     "shipped_configs",
     "resolve_config_path",
     "apply_overrides",
@@ -32,17 +31,11 @@ __all__ = [
     "config_to_dict",
 ]
 
+CROP_MODES = ("random", "center", "bottom_right")
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 AMP_MODES = ("none", "bf16", "fp16")
 DEVICES = ("auto", "cpu", "cuda")
 SYNTHETIC = "synthetic"
-
-# max_disp must be a multiple of this for the model's volumes to survive its down/up-sampling:
-# ACVNet's hourglasses halve the 1/4 volume's D twice and the attention block cuts the 1/16 D into
-# windows of 4 without padding (D/4 % 16 == 0); Fast-ACVNet's 1/8 volume (Fast+: 1/4) goes down to
-# 1/32 through stride-2 convolutions that transposed convolutions must undo exactly.
-MAX_DISP_MULTIPLE = {"acvnet": 64, "acvnet_small": 64, "fast_acvnet": 32, "fast_acvnet_plus": 32}
-
 
 class ConfigError(AcvStereoError, ValueError):
     """A training configuration that cannot be used (the message names the key)."""
@@ -50,11 +43,20 @@ class ConfigError(AcvStereoError, ValueError):
 
 @dataclass
 class DataConfig:
-    """A dataset: ``synthetic`` (the built-in generator) or a name known to ``acvstereo.data``."""
+    """A dataset: ``synthetic`` (the built-in generator) or a name known to ``acvstereo.data``,
+    with its sample transforms (crop, augmentation; ImageNet normalisation is always last).
+
+    ``options`` go to the dataset's constructor (e.g. ``n``/``size`` for ``synthetic``).
+    """
 
     name: str = SYNTHETIC
     root: str | None = None
-    split: str = "train"
+    split: str | None = None
+    crop: list[int] | None = None
+    crop_mode: str = "random"
+    kitti_crop_rule: bool = False
+    photometric: bool = False
+    occlusion_p: float = 0.0
     options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -74,11 +76,12 @@ class StageConfig:
 
 @dataclass
 class TrainConfig:
-    """Everything a training run needs. ``batch_size`` is the global batch (split over processes)."""
+    """Everything a training run needs. ``batch_size`` is the global batch (split over processes);
+    ``train_data`` lists datasets that are concatenated (a single mapping is a list of one)."""
 
     model: str
     stages: list[StageConfig]
-    train_data: DataConfig = field(default_factory=DataConfig)
+    train_data: list[DataConfig] = field(default_factory=lambda: [DataConfig()])
     max_disp: int = 192
     model_options: dict[str, Any] = field(default_factory=dict)
     val_data: DataConfig | None = None
@@ -170,7 +173,8 @@ def _assign(node: Any, part: str, value: Any, where: str) -> None:
 
 def _list_index(node: list, part: str, where: str) -> int:
     if not part.isdigit() or int(part) >= len(node):
-        raise ConfigError(f"--set {where}: {part!r} is not an index of a list of {len(node)} items")
+        raise ConfigError(f"--set {where}: {where.rpartition('.')[0] or where} is a list of {len(node)} "
+                          f"items; address one by index (0..{len(node) - 1}), e.g. ....0.{part}")
     return int(part)
 
 
@@ -234,6 +238,8 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     if dataclasses.is_dataclass(annotation):
         return _build(annotation, value, where)
     if origin is list:
+        if isinstance(value, Mapping) and dataclasses.is_dataclass(args[0]):
+            value = [value]
         if not isinstance(value, list):
             raise ConfigError(f"{where} must be a list, got {_describe(value)}")
         return [_coerce(item, args[0], f"{where}.{i}") for i, item in enumerate(value)]
@@ -295,7 +301,8 @@ def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainCo
         raise ConfigError("stages must list at least one training stage")
     for index, stage in enumerate(config.stages):
         _check_stage(config, stage, f"stages.{index}")
-    _check_data(config.train_data, "train_data", check_paths)
+    for index, data in enumerate(config.train_data):
+        _check_data(data, f"train_data.{index}", check_paths)
     if config.val_data is not None:
         _check_data(config.val_data, "val_data", check_paths)
     if check_paths and config.init_checkpoint and not Path(config.init_checkpoint).is_file():
@@ -310,13 +317,21 @@ def _check_model(config: TrainConfig) -> None:
         model_entry(config.model)
     except ValueError as exc:
         raise ConfigError(f"model: {exc}") from None
-    multiple = MAX_DISP_MULTIPLE.get(config.model, 1)
-    if config.max_disp < 1 or config.max_disp % multiple:
-        lower = max(multiple, config.max_disp // multiple * multiple)
-        raise ConfigError(
-            f"max_disp {config.max_disp} does not suit {config.model!r}: it must be a positive "
-            f"multiple of {multiple} (e.g. {lower} or {lower + multiple})"
-        )
+
+
+def _check_buildable(config: TrainConfig, stage: StageConfig, where: str) -> None:
+    """Build the stage's model on the meta device (no memory, no compute): the model's own checks
+    of ``max_disp``, the stage mode and ``model_options`` then fail here, before training."""
+    import torch
+
+    from ..registry import create_model
+
+    try:
+        with torch.device("meta"):
+            create_model(config.model, max_disp=config.max_disp, attention_only=stage.attention_only,
+                         freeze_attention=stage.freeze_attention, **config.model_options)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: cannot build {config.model!r}: {' '.join(str(exc).split())}") from None
 
 
 def _check_positive(config: TrainConfig, keys: Iterable[str]) -> None:
@@ -361,10 +376,8 @@ def _check_stage(config: TrainConfig, stage: StageConfig, where: str) -> None:
                           f"got {stage.lr_milestones}")
     if stage.attention_only and stage.freeze_attention:
         raise ConfigError(f"{where}: attention_only and freeze_attention exclude each other")
+    _check_buildable(config, stage, where)
     reference = reference_loss_weights(config.model, stage.attention_only, stage.freeze_attention)
-    known_family = reference_loss_weights(config.model) is not None
-    if known_family and reference is None:
-        raise ConfigError(f"{where}: {config.model!r} has no freeze_attention training mode")
     if stage.loss_weights is None:
         if reference is None:
             raise ConfigError(f"{where}.loss_weights must be given for model {config.model!r}")
@@ -376,6 +389,13 @@ def _check_stage(config: TrainConfig, stage: StageConfig, where: str) -> None:
 
 
 def _check_data(data: DataConfig, where: str, check_paths: bool) -> None:
+    if data.crop is not None and (len(data.crop) != 2 or min(data.crop) < 1):
+        raise ConfigError(f"{where}.crop must be [height, width] (positive), got {data.crop}")
+    if data.crop_mode not in CROP_MODES:
+        raise ConfigError(f"{where}.crop_mode must be one of {', '.join(CROP_MODES)}, got "
+                          f"{data.crop_mode!r}{_suggest(data.crop_mode, CROP_MODES)}")
+    if not 0 <= data.occlusion_p <= 1:
+        raise ConfigError(f"{where}.occlusion_p must be a probability in [0, 1], got {data.occlusion_p}")
     if data.name == SYNTHETIC:
         return
     from ..data import datasets

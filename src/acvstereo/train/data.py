@@ -1,44 +1,75 @@
 """Datasets for training: built from a :class:`DataConfig`, with reproducible per-sample randomness.
 
-A sample is ``(left, right, disparity)``: ImageNet-normalised ``[3,H,W]`` images and an ``[H,W]``
-disparity (0 where unknown). Datasets may return more (a ``valid`` mask, a dict with more keys);
-the loss only needs the disparity, whose ``0 < gt < max_disp`` pixels are the valid ones.
+Datasets yield ``(left, right, disparity, valid)`` (``acvstereo.data``); the trainer uses
+``(left, right, disparity)`` with ImageNet-normalised ``[3,H,W]`` images and an ``[H,W]`` disparity
+that is 0 where unknown (the loss and metrics count ``0 < gt < max_disp``).
 """
 from __future__ import annotations
 
 import contextlib
 import random
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import ConcatDataset, Dataset
 
 from .config import SYNTHETIC, DataConfig
 
-__all__ = ["build_dataset", "as_sample", "SeededSamples", "isolated_rng"]
+__all__ = ["build_transform", "build_dataset", "build_training_set", "as_sample", "SeededSamples", "isolated_rng"]
+
+
+def build_transform(data: DataConfig) -> Callable:
+    """Crop, augmentation and ImageNet normalisation of a :class:`DataConfig`, in the released order.
+
+    Random steps draw from torch's global generator, which :class:`SeededSamples` seeds per sample.
+    """
+    from ..data import transforms
+
+    steps: list[Callable] = []
+    if data.crop is not None:
+        height, width = data.crop
+        if data.crop_mode == "random":
+            steps.append(transforms.RandomCrop(height, width, kitti_rule=data.kitti_crop_rule))
+        else:
+            crop = transforms.CenterCrop if data.crop_mode == "center" else transforms.BottomRightCrop
+            steps.append(crop(height, width))
+    if data.photometric:
+        steps.append(transforms.AsymmetricPhotometric())
+    if data.occlusion_p > 0:
+        steps.append(transforms.RightOcclusion(p=data.occlusion_p))
+    steps.append(transforms.Normalize())
+    return transforms.Compose(steps)
 
 
 def build_dataset(data: DataConfig) -> Dataset:
-    """The dataset a :class:`DataConfig` describes (the synthetic generator or ``create_dataset``)."""
+    """The dataset a :class:`DataConfig` describes (the synthetic generator or ``create_dataset``),
+    with :func:`build_transform` applied to every sample."""
+    options = {**data.options, "transform": build_transform(data)}
     if data.name == SYNTHETIC:
         from ..data.synthetic import SyntheticStereo
 
-        return SyntheticStereo(**data.options)
+        return SyntheticStereo(**options)
     from ..data.datasets import create_dataset
 
-    return create_dataset(data.name, data.root, data.split, **data.options)
+    return create_dataset(data.name, data.root, data.split, **options)
+
+
+def build_training_set(datasets: Sequence[DataConfig]) -> Dataset:
+    """The configured training datasets, concatenated (e.g. KITTI 2012 + 2015 for fine-tuning)."""
+    built = [build_dataset(data) for data in datasets]
+    return built[0] if len(built) == 1 else ConcatDataset(built)
 
 
 def as_sample(item: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(left, right, disparity)`` tensors from a dataset item (a tuple or a mapping)."""
-    if isinstance(item, Mapping):
-        left, right = item["left"], item["right"]
-        disparity = item["disparity"] if "disparity" in item else item["disp"]
-    else:
-        left, right, disparity = item[:3]
-    left, right, disparity = (torch.as_tensor(x, dtype=torch.float32) for x in (left, right, disparity))
-    return left, right, disparity.reshape(disparity.shape[-2:])
+    """``(left, right, disparity)`` float tensors from a dataset item ``(left, right, disparity[,
+    valid])``; pixels marked invalid get disparity 0, which every loss and metric skips."""
+    left, right, disparity = (torch.as_tensor(x, dtype=torch.float32) for x in item[:3])
+    disparity = disparity.reshape(disparity.shape[-2:])
+    if len(item) > 3:
+        disparity = torch.where(torch.as_tensor(item[3], dtype=torch.bool).reshape(disparity.shape),
+                                disparity, torch.zeros_like(disparity))
+    return left, right, disparity
 
 
 @contextlib.contextmanager

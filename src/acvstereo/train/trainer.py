@@ -28,7 +28,7 @@ from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save
 from ..models._checks import padded_size
 from ..registry import create_model
 from .config import StageConfig, TrainConfig, config_to_dict, validate_config
-from .data import SeededSamples, as_sample, build_dataset
+from .data import SeededSamples, as_sample, build_dataset, build_training_set
 from .distributed import (
     DistributedContext,
     ResumableDistributedSampler,
@@ -145,7 +145,7 @@ class Trainer:
             raise ValueError(f"batch_size {config.batch_size} is not divisible by the "
                              f"{context.world_size} processes")
         self.rank_batch = config.batch_size // context.world_size
-        dataset = train_set if train_set is not None else build_dataset(config.train_data)
+        dataset = train_set if train_set is not None else build_training_set(config.train_data)
         self.train_set = SeededSamples(dataset, config.seed)
         if len(self.train_set) < config.batch_size:
             raise ValueError(f"the training set has {len(self.train_set)} samples, fewer than one "
