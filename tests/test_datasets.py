@@ -138,6 +138,7 @@ def test_kitti_test_split_has_no_ground_truth(tmp_path):
 
 def test_kitti2012_val_frames(tmp_path):
     root = _kitti_tree(tmp_path, range(178, 182), "colored_0", "colored_1", "disp_occ", "disp_noc", None)
+    _image(root / "training" / "colored_0" / "preview_10.png")  # not a frame: ignored
     assert [s.name for s in ds.KITTI2012(root, "val").samples] == ["000180_10", "000181_10"]
     assert [s.name for s in ds.KITTI2012(root, "train").samples] == ["000178_10", "000179_10"]
     assert "foreground" not in ds.KITTI2012(root, "all").sample_info(0)
