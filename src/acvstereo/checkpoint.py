@@ -49,7 +49,7 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
             f"{path} is not a plain-tensor checkpoint: it needs code to be unpickled, which is refused "
             f"for safety (weights_only=True). Re-save it as a state dict. ({_first_line(exc)})"
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+    except (RuntimeError, EOFError, IndexError, KeyError, zipfile.BadZipFile, OSError, ValueError) as exc:
         raise CheckpointError(
             f"{path} is not a readable PyTorch checkpoint (truncated or not a checkpoint): "
             f"{_first_line(exc)}"

@@ -1,0 +1,79 @@
+"""The vectorised cost volumes against the released per-disparity Python loops."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from acvstereo.modules import volumes
+from acvstereo.modules.volumes import (
+    concat_volume,
+    groupwise_correlation_volume,
+    l2_normalize_groups,
+    shifted_right_view,
+)
+
+
+def _loop_gwc(left, right, num_disp, num_groups):
+    batch, channels, height, width = left.shape
+    out = left.new_zeros(batch, num_groups, num_disp, height, width)
+    for d in range(num_disp):
+        product = left[..., d:] * (right[..., :-d] if d else right)
+        out[:, :, d, :, d:] = product.view(batch, num_groups, channels // num_groups, height, -1).mean(2)
+    return out
+
+
+def _loop_concat(left, right, num_disp):
+    batch, channels, height, width = left.shape
+    out = left.new_zeros(batch, 2 * channels, num_disp, height, width)
+    for d in range(num_disp):
+        out[:, :channels, d] = left
+        out[:, channels:, d, :, d:] = right[..., :-d] if d else right
+    return out
+
+
+def _features(channels=16, height=5, width=11, batch=2):
+    generator = torch.Generator().manual_seed(0)
+    return (torch.randn(batch, channels, height, width, generator=generator),
+            torch.randn(batch, channels, height, width, generator=generator))
+
+
+@pytest.mark.parametrize("num_disp", [1, 4, 11, 14])
+def test_groupwise_correlation_equals_loop(num_disp):
+    left, right = _features()
+    torch.testing.assert_close(groupwise_correlation_volume(left, right, num_disp, 4), _loop_gwc(left, right, num_disp, 4))
+
+
+def test_groupwise_correlation_in_row_chunks_equals_loop(monkeypatch):
+    monkeypatch.setattr(volumes, "_CHUNK_ELEMENTS", 16 * 11 * 6 * 2)  # two rows per chunk
+    left, right = _features()
+    torch.testing.assert_close(groupwise_correlation_volume(left, right, 6, 8), _loop_gwc(left, right, 6, 8))
+
+
+def test_groupwise_correlation_rejects_uneven_groups():
+    left, right = _features(channels=10)
+    with pytest.raises(ValueError, match="10 feature channels cannot be split into 4 groups"):
+        groupwise_correlation_volume(left, right, 3, 4)
+
+
+@pytest.mark.parametrize("num_disp", [1, 7, 13])
+def test_concat_volume_equals_loop(num_disp):
+    left, right = _features(channels=6)
+    torch.testing.assert_close(concat_volume(left, right, num_disp), _loop_concat(left, right, num_disp))
+
+
+def test_shifted_right_view_is_right_shifted_by_d():
+    _, right = _features(channels=3)
+    view = shifted_right_view(right, 5)
+    assert view.shape == (2, 3, 5, 11, 5)
+    for d in range(5):
+        torch.testing.assert_close(view[..., d:, d], right[..., : 11 - d])
+        assert torch.all(view[..., :d, d] == 0)
+
+
+def test_l2_normalize_groups_gives_unit_groups():
+    features, _ = _features(channels=12)
+    normalised = l2_normalize_groups(features, 3)
+    norms = normalised.view(2, 3, 4, 5, 11).norm(dim=2)
+    torch.testing.assert_close(norms, torch.ones_like(norms), atol=1e-4, rtol=0)
+    expected = features.view(2, 3, 4, 5, 11) / (features.view(2, 3, 4, 5, 11).norm(dim=2, keepdim=True) + 1e-5)
+    torch.testing.assert_close(normalised, expected.view(2, 12, 5, 11))
