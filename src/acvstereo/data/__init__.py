@@ -4,3 +4,7 @@ from .datasets import *  # noqa: F401,F403  (public names listed in datasets.__a
 from .transforms import *  # noqa: F401,F403  (public names listed in transforms.__all__)
 
 __all__ = [*datasets.__all__, *transforms.__all__]
+from . import synthetic
+from .synthetic import SyntheticStereo, generate_pair
+
+__all__ += ["SyntheticStereo", "generate_pair"]
