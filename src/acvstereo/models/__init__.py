@@ -1,2 +1,3 @@
 """Architectures; importing this package registers them all."""
 from . import acvnet  # noqa: F401
+from . import fast_acvnet  # noqa: F401

@@ -1,0 +1,245 @@
+"""Fast-ACVNet (1/8 correlation + VAP) and Fast-ACVNet+ (1/4 correlation), checkpoint-exact.
+
+Both share the pipeline of the released ``Fast_ACV.py`` / ``Fast_ACV_plus.py``: MobileNetV2 + FeatUp
+features with image stems; attention logits over D/4 = 48 disparities at 1/4 resolution (model
+specific); F2I keeps the K most probable hypotheses; the compact ACV is aggregated by the guided
+hourglass; top-2 regression; superpixel up-sampling. Outputs are full-resolution pixels (times 4).
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..modules.basic_conv import BasicConv, Conv2x
+from ..modules.compact_volume import compact_concat_volume
+from ..modules.f2i import FineToImportantSampler, Hypotheses
+from ..modules.feature_mobilenet import FeatureUp, MobileNetV2Features, stem_block
+from ..modules.guided_hourglass import ChannelAttention, GuidedHourglass
+from ..modules.superpixel import superpixel_upsample
+from ..modules.topk_regression import attention_regression, hypothesis_confidence, topk_regression
+from ..modules.vap import VolumeAttentionPropagation
+from ..modules.volumes import groupwise_correlation_volume, l2_normalize_groups
+from ..registry import register_model
+from ._checks import check_stereo_pair
+
+__all__ = ["FastACVNet", "FastACVNetPlus", "fast_acvnet", "fast_acvnet_plus"]
+
+_SCALE = 4  # the hypotheses live at 1/4 resolution
+_REGRESSION_TOP = 2  # released top-k of the final regression
+
+
+@dataclass
+class _ViewFeatures:
+    pyramid: list[torch.Tensor]  # 1/4, 1/8, 1/16, 1/32 (stems concatenated where released)
+    stem_2: torch.Tensor
+    stem_4: torch.Tensor
+
+
+class _FastACVFamily(nn.Module, ABC):
+    """What Fast-ACVNet and Fast-ACVNet+ share; subclasses build the attention logits."""
+
+    input_multiple = 32
+    pyramid_channels: tuple[int, ...] = ()  # channels of _ViewFeatures.pyramid, per subclass
+
+    def __init__(self, max_disp: int, attention_only: bool, k: int, pretrained_backbone: bool) -> None:
+        super().__init__()
+        # Both attention hourglasses halve D/4 three times (Fast from D/8 twice); the cost hourglass
+        # halves K twice.
+        if max_disp % 32 or not 4 <= k <= max_disp // _SCALE or k % 4:
+            raise ValueError(
+                f"max_disp must be a multiple of 32 and k a multiple of 4 between "
+                f"4 and max_disp/4; got max_disp={max_disp}, k={k}"
+            )
+        self.max_disp = max_disp
+        self.attention_only = attention_only
+        self.feature = MobileNetV2Features(pretrained_backbone)
+        self.feature_up = FeatureUp()
+        self.stem_2 = stem_block(3, 32, 32, stride=2)
+        self.stem_4 = stem_block(32, 48, 48, stride=2)
+        self.sampler = FineToImportantSampler(k)
+        self.concat_feature = nn.Sequential(
+            BasicConv(96, 32, kernel_size=3, stride=1, padding=1), nn.Conv2d(32, 16, 3, 1, 1, bias=False)
+        )
+        self.concat_stem = BasicConv(32, 16, is_3d=True, kernel_size=3, stride=1, padding=1)
+        self.concat_feature_att_4 = ChannelAttention(16, self.pyramid_channels[0])
+        self.hourglass = GuidedHourglass(
+            16, self.pyramid_channels, first_level=0, multipliers=(2, 4), refine_head=False
+        )
+        self.spx_4 = stem_block(96, 24, 24, stride=1)
+        self.spx_2 = Conv2x(24, 32)
+        self.spx = nn.Sequential(nn.ConvTranspose2d(64, 9, kernel_size=4, stride=2, padding=1))
+
+    def _view_features(self, image: torch.Tensor) -> _ViewFeatures:
+        pyramid = self.feature_up(self.feature(image))
+        stem_2 = self.stem_2(image)
+        stem_4 = self.stem_4(stem_2)
+        pyramid[0] = torch.cat((pyramid[0], stem_4), dim=1)
+        return _ViewFeatures(pyramid, stem_2, stem_4)
+
+    @abstractmethod
+    def _attention_logits(
+        self, left: _ViewFeatures, right: _ViewFeatures
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Attention logits ``[B, 1, D/4, H/4, W/4]`` and an optional ``[B, 1, H/4, W/4]`` confidence."""
+
+    def _aggregated_cost(self, left: _ViewFeatures, right: _ViewFeatures, hyp: Hypotheses) -> torch.Tensor:
+        """The compact ACV over the hypotheses, aggregated: ``[B, K, H/4, W/4]`` costs."""
+        volume = compact_concat_volume(
+            self.concat_feature(left.pyramid[0]), self.concat_feature(right.pyramid[0]),
+            hyp.disparities, hyp.probabilities,
+        )
+        volume = self.concat_feature_att_4(self.concat_stem(volume), left.pyramid[0])
+        return self.hourglass(volume, left.pyramid).squeeze(1)
+
+    def _superpixel_weights(self, left: _ViewFeatures) -> torch.Tensor:
+        return F.softmax(self.spx(self.spx_2(self.spx_4(left.pyramid[0]), left.stem_2)), dim=1)
+
+    def _attention_prediction(
+        self, logits: torch.Tensor, hyp: Hypotheses, spx_weights: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(pred_att_up, pred_att)`` in full-resolution pixels and the attention distribution."""
+        pred_att, probabilities = attention_regression(logits, hyp.indices, hyp.disparities)
+        pred_att_up = superpixel_upsample(pred_att.unsqueeze(1), spx_weights)
+        return pred_att_up * _SCALE, pred_att * _SCALE, probabilities
+
+    def forward(
+        self, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False
+    ) -> list[torch.Tensor]:
+        """Disparities of ImageNet-normalised ``[B, 3, H, W]`` pairs (H, W divisible by 32).
+
+        Train: ``[pred_up, pred (1/4), pred_att_up, pred_att (1/4)]`` (attention-only:
+        ``[pred_att_up, pred_att]``); eval: ``[pred_up]`` (attention-only: ``[pred_att_up]``).
+
+        ``return_confidence=True`` (eval only) returns ``[disparity, confidence]``, confidence
+        ``[B, H, W]`` in [0, 1] defined as follows. Over the K hypotheses take the network's final
+        distribution (softmax of the aggregated costs; attention-only: softmax of the attention
+        logits) and sum the mass of the hypotheses within 1 disparity level (at 1/4 resolution,
+        i.e. 4 px) of the 1/4-resolution estimate. Fast-ACVNet multiplies this by the VAP
+        confidence ``sigmoid(beta + gamma * variance)``. The 1/4 map is up-sampled with the same
+        superpixel weights as the disparity (a convex combination, zero outside the image).
+        """
+        check_stereo_pair(left, right, self.input_multiple)
+        if return_confidence and self.training:
+            raise ValueError("return_confidence needs the model in eval mode (call model.eval())")
+        left_view, right_view = self._view_features(left), self._view_features(right)
+        logits, vap_confidence = self._attention_logits(left_view, right_view)
+        hyp = self.sampler(logits)
+        spx_weights = self._superpixel_weights(left_view)
+
+        if self.attention_only:
+            pred_att_up, pred_att, distribution = self._attention_prediction(logits, hyp, spx_weights)
+            if self.training:
+                return [pred_att_up, pred_att]
+            disparity, estimate = pred_att_up, pred_att.unsqueeze(1) / _SCALE
+        else:
+            cost = self._aggregated_cost(left_view, right_view, hyp)
+            pred = topk_regression(cost, hyp.disparities, _REGRESSION_TOP)
+            disparity = superpixel_upsample(pred, spx_weights) * _SCALE
+            if self.training:
+                pred_att_up, pred_att, _ = self._attention_prediction(logits, hyp, spx_weights)
+                return [disparity, pred.squeeze(1) * _SCALE, pred_att_up, pred_att]
+            distribution, estimate = F.softmax(cost, dim=1), pred
+        if not return_confidence:
+            return [disparity]
+        confidence = hypothesis_confidence(distribution, hyp.disparities, estimate)
+        if vap_confidence is not None:
+            confidence = confidence * vap_confidence
+        return [disparity, superpixel_upsample(confidence, spx_weights).clamp(0.0, 1.0)]
+
+
+class FastACVNet(_FastACVFamily):
+    """Fast-ACVNet: 12-group normalised correlation at 1/8, hourglass, trilinear up-sampling to 1/4,
+    then Volume Attention Propagation guided by the 1/4 image stems."""
+
+    pyramid_channels = (96, 96, 192, 160)
+
+    def __init__(
+        self, max_disp: int = 192, attention_only: bool = False, k: int = 24, pretrained_backbone: bool = False
+    ) -> None:
+        super().__init__(max_disp, attention_only, k, pretrained_backbone)
+        self.gamma = nn.Parameter(torch.zeros(1))
+        self.beta = nn.Parameter(2 * torch.ones(1))
+        self.stem_8 = stem_block(48, 48, 32, stride=2)
+        self.patch = nn.Conv3d(12, 12, kernel_size=(1, 3, 3), padding=(0, 1, 1), groups=12, bias=False)
+        self.corr_feature_att_8 = ChannelAttention(12, self.pyramid_channels[1])
+        self.hourglass_att = GuidedHourglass(
+            12, self.pyramid_channels, first_level=1, multipliers=(2, 4), refine_head=True
+        )
+        self.propagation = VolumeAttentionPropagation()
+
+    def _view_features(self, image: torch.Tensor) -> _ViewFeatures:
+        view = super()._view_features(image)
+        view.pyramid[1] = torch.cat((view.pyramid[1], self.stem_8(view.stem_4)), dim=1)
+        return view
+
+    def _attention_logits(
+        self, left: _ViewFeatures, right: _ViewFeatures
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        groups = 12
+        volume = groupwise_correlation_volume(
+            l2_normalize_groups(left.pyramid[1], groups), l2_normalize_groups(right.pyramid[1], groups),
+            self.max_disp // 8, groups,
+        )
+        volume = self.corr_feature_att_8(self.patch(volume), left.pyramid[1])
+        coarse = self.hourglass_att(volume, left.pyramid)
+        height, width = left.stem_4.shape[-2:]
+        logits = F.interpolate(coarse, [self.max_disp // _SCALE, height, width], mode="trilinear")
+        return self.propagation(logits, left.stem_4, right.stem_4, self.gamma, self.beta)
+
+
+class FastACVNetPlus(_FastACVFamily):
+    """Fast-ACVNet+: single-channel normalised correlation directly at 1/4 (no VAP), three-level
+    guided hourglass; its logits are the attention weights."""
+
+    pyramid_channels = (96, 64, 192, 160)
+
+    def __init__(
+        self, max_disp: int = 192, attention_only: bool = False, k: int = 24, pretrained_backbone: bool = False
+    ) -> None:
+        super().__init__(max_disp, attention_only, k, pretrained_backbone)
+        self.conv = BasicConv(96, 48, kernel_size=3, padding=1, stride=1)
+        self.desc = nn.Conv2d(48, 48, kernel_size=1, padding=0, stride=1)
+        self.corr_stem = BasicConv(1, 8, is_3d=True, kernel_size=3, stride=1, padding=1)
+        self.corr_feature_att_4 = ChannelAttention(8, self.pyramid_channels[0])
+        self.hourglass_att = GuidedHourglass(
+            8, self.pyramid_channels, first_level=0, multipliers=(2, 4, 6), refine_head=False
+        )
+
+    def _attention_logits(self, left: _ViewFeatures, right: _ViewFeatures) -> tuple[torch.Tensor, None]:
+        match_left = l2_normalize_groups(self.desc(self.conv(left.pyramid[0])), 1)
+        match_right = l2_normalize_groups(self.desc(self.conv(right.pyramid[0])), 1)
+        volume = groupwise_correlation_volume(match_left, match_right, self.max_disp // _SCALE, 1)
+        volume = self.corr_feature_att_4(self.corr_stem(volume), left.pyramid[0])
+        return self.hourglass_att(volume, left.pyramid), None
+
+
+def _no_freezing(name: str, freeze_attention: bool) -> None:
+    if freeze_attention:
+        raise ValueError(
+            f"{name} has no frozen-attention stage (it trains attention-only, then complete); "
+            f"use attention_only=True for stage 1"
+        )
+
+
+@register_model("fast_acvnet", input_multiple=32)
+def fast_acvnet(
+    *, max_disp: int = 192, attention_only: bool = False, freeze_attention: bool = False, k: int = 24,
+    pretrained_backbone: bool = False,
+) -> FastACVNet:
+    """Fast-ACVNet (1/8 correlation + VAP, F2I top-k, 3.08 M params)."""
+    _no_freezing("fast_acvnet", freeze_attention)
+    return FastACVNet(max_disp, attention_only, k, pretrained_backbone)
+
+
+@register_model("fast_acvnet_plus", input_multiple=32)
+def fast_acvnet_plus(
+    *, max_disp: int = 192, attention_only: bool = False, freeze_attention: bool = False, k: int = 24,
+    pretrained_backbone: bool = False,
+) -> FastACVNetPlus:
+    """Fast-ACVNet+ (1/4 correlation, no VAP, F2I top-k, 3.20 M params)."""
+    _no_freezing("fast_acvnet_plus", freeze_attention)
+    return FastACVNetPlus(max_disp, attention_only, k, pretrained_backbone)
