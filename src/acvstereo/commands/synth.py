@@ -1,0 +1,87 @@
+"""``acvstereo synth``: write synthetic stereo pairs with exact disparity in the standard folder layout.
+
+``OUT/left/NNNNNN.png``, ``OUT/right/NNNNNN.png``, ``OUT/disp/NNNNNN.pfm`` (float32 left disparity),
+``OUT/occ/NNNNNN.png`` (255 = left pixel not visible in the right view) and ``OUT/list.txt``
+(``left right disparity`` lines relative to OUT): readable as ``folder`` or ``list`` datasets.
+Pair ``i`` is item ``i`` of ``SyntheticStereo(n, size, seed, max_disp)``.
+"""
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..data.synthetic import SyntheticStereo
+from ..errors import InputError
+from ..io import write_pfm, write_png_rgb
+
+LIST_FILE = "list.txt"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "synth", help="generate synthetic stereo pairs with exact disparity",
+        description="Write N synthetic pairs (left/, right/, disp/*.pfm, occ/ and list.txt) to OUT. "
+                    "Existing files are kept unless --overwrite.",
+    )
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--n", type=int, default=100, help="number of pairs (default 100)")
+    parser.add_argument("--size", default="256x512", metavar="HxW", help="image size (default 256x512)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--max-disp", type=float, default=192, help="largest disparity to generate (default 192)")
+    parser.add_argument("--no-photometric", action="store_true",
+                        help="identical cameras: no per-view gain, gamma and noise")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
+    parser.set_defaults(func=run)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"HxW"`` as ``(H, W)``; a clear error otherwise."""
+    match = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not match:
+        raise InputError(f"--size must look like HxW (e.g. 256x512), got {text!r}")
+    return int(match.group(1)), int(match.group(2))
+
+
+def pair_paths(out: Path, index: int) -> dict[str, Path]:
+    """The four files of pair ``index`` under ``out``."""
+    name = f"{index:06d}"
+    return {"left": out / "left" / f"{name}.png", "right": out / "right" / f"{name}.png",
+            "disp": out / "disp" / f"{name}.pfm", "occ": out / "occ" / f"{name}.png"}
+
+
+def _refuse_existing(paths: list[Path]) -> None:
+    existing = [p for p in paths if p.exists()]
+    if existing:
+        raise InputError(f"{len(existing)} output file(s) already exist (e.g. {existing[0]}); "
+                         "pass --overwrite to replace them")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.n < 1:
+        raise InputError(f"--n must be at least 1, got {args.n}")
+    if args.max_disp <= 0:
+        raise InputError(f"--max-disp must be positive, got {args.max_disp}")
+    dataset = SyntheticStereo(args.n, parse_size(args.size), args.seed, args.max_disp,
+                              photometric=not args.no_photometric)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out exists and is not a folder: {out}")
+    files = [pair_paths(out, i) for i in range(args.n)]
+    if not args.overwrite:
+        _refuse_existing([path for pair in files for path in pair.values()] + [out / LIST_FILE])
+    for folder in files[0].values():
+        folder.parent.mkdir(parents=True, exist_ok=True)
+    for index in tqdm(range(args.n), desc="synth", unit="pair"):
+        pair, paths = dataset.pair(index), files[index]
+        write_png_rgb(paths["left"], pair["left"])
+        write_png_rgb(paths["right"], pair["right"])
+        write_pfm(paths["disp"], pair["disparity"])
+        write_png_rgb(paths["occ"], np.where(pair["occlusion"], 255, 0).astype(np.uint8))
+    lines = [" ".join(p.relative_to(out).as_posix() for p in (f["left"], f["right"], f["disp"])) for f in files]
+    (out / LIST_FILE).write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.n} pairs of {dataset.size[0]}x{dataset.size[1]} to {out}")
+    return 0
