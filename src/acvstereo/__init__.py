@@ -12,3 +12,7 @@ __all__ = [
     "detect_architecture",
     "CheckpointError",
 ]
+
+from .predict import Prediction, StereoMatcher  # noqa: E402
+
+__all__ += ["StereoMatcher", "Prediction"]
