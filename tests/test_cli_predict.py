@@ -15,25 +15,9 @@ from acvstereo.io import read_image, read_kitti_disparity, read_pfm
 from acvstereo.pairs import VideoPairs, pairs_from_folders, pairs_from_globs, pairs_from_list, split_side_by_side
 from acvstereo.predict import StereoMatcher
 
-MODEL = "acvnet"
+from predict_fixtures import EPOCH, MODEL, checkpoint, one_thread  # noqa: F401  (fixtures)
+
 HEIGHT, WIDTH = 32, 48
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """On a shared 2-core machine, torch's spinning worker threads make tiny CPU runs ~50x slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "acvnet.ckpt"
-    save_checkpoint(path, acvstereo.create_model(MODEL), epoch=7)
-    return path
 
 
 def stereo_images(seed: int = 0, height: int = HEIGHT, width: int = WIDTH) -> tuple[np.ndarray, np.ndarray]:
@@ -258,7 +242,7 @@ def test_info_detects_architecture_parameters_and_epoch(capsys, checkpoint):
     parameters = sum(p.numel() for p in acvstereo.create_model(MODEL).parameters())
     assert parameters == 7_173_488
     assert "architecture:  acvnet\n" in out and f"parameters:    {parameters:,}" in out
-    assert "epoch:         7" in out
+    assert f"epoch:         {EPOCH}" in out
 
 
 def test_info_on_a_released_format_checkpoint(capsys, tmp_path):

@@ -13,24 +13,7 @@ from acvstereo.errors import InputError
 from acvstereo.geometry import intrinsics_matrix
 from acvstereo.predict import IMAGENET_MEAN, IMAGENET_STD, Prediction, StereoMatcher, bundled_checkpoint
 
-MODEL = "acvnet"  # a real registered model with random weights; tiny inputs keep it fast on CPU
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """On a shared 2-core machine, torch's spinning worker threads make tiny CPU runs ~50x slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / f"{MODEL}.ckpt"
-    save_checkpoint(path, acvstereo.create_model(MODEL), epoch=1)
-    return path
+from predict_fixtures import MODEL, checkpoint, one_thread  # noqa: F401  (fixtures)
 
 
 @pytest.fixture(scope="module")
