@@ -51,8 +51,11 @@ class FeatureResNet(nn.Module):
         self.layer3 = _stage(64, 128, 3, 1, 1)
         self.layer4 = _stage(128, 128, 3, 1, 2)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def levels(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The three 1/4-resolution levels ``(l2, l3, l4)``: 64, 128 and 128 channels."""
         l2 = self.layer2(self.layer1(self.firstconv(image)))
         l3 = self.layer3(l2)
-        l4 = self.layer4(l3)
-        return torch.cat((l2, l3, l4), dim=1)
+        return l2, l3, self.layer4(l3)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return torch.cat(self.levels(image), dim=1)

@@ -61,12 +61,19 @@ def l2_normalize_groups(features: torch.Tensor, num_groups: int, eps: float = 1e
     return grouped.view(batch, channels, height, width)
 
 
-def concat_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int) -> torch.Tensor:
+def concat_volume(
+    left: torch.Tensor, right: torch.Tensor, num_disp: int, *, zero_left_invalid: bool = False
+) -> torch.Tensor:
     """Concatenation volume ``[B, 2C, D, H, W]`` as released ACVNet builds it.
 
-    The left half holds ``left`` at every d (the released code does *not* zero it where x < d);
-    the right half holds ``right(x - d)``, zero where x < d.
+    The left half holds ``left`` at every d (the released ACVNet does *not* zero it where x < d;
+    GwcNet and PSMNet do: ``zero_left_invalid=True``); the right half holds ``right(x - d)``, zero
+    where x < d.
     """
     shifted = shifted_right_view(right, num_disp).permute(0, 1, 4, 2, 3)
     left_half = left.unsqueeze(2).expand(-1, -1, num_disp, -1, -1)
+    if zero_left_invalid:
+        columns = torch.arange(left.shape[-1], device=left.device)
+        valid = columns.view(1, -1) >= torch.arange(num_disp, device=left.device).view(-1, 1)
+        left_half = left_half * valid.view(1, 1, num_disp, 1, -1).to(left.dtype)
     return torch.cat((left_half, shifted), dim=1)
