@@ -1,0 +1,493 @@
+"""Training: config checks, losses, schedules, resumable data order, DDP equivalence, kill + resume.
+
+Runs use a tiny stand-in stereo model (registered as ``tiny_test`` by a helper module written into
+a temporary folder, also used as the torchrun / subprocess entry point) so each run takes seconds.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from acvstereo.checkpoint import read_checkpoint, read_state_dict
+from acvstereo.cli import main as cli_main
+from acvstereo.registry import create_model
+from acvstereo.train.config import (
+    ConfigError,
+    DataConfig,
+    StageConfig,
+    apply_overrides,
+    config_from_dict,
+    config_to_dict,
+    load_config,
+    resolve_config_path,
+    shipped_configs,
+    validate_config,
+)
+from acvstereo.train.data import SeededSamples, as_sample, build_dataset, build_transform, isolated_rng
+from acvstereo.train.distributed import (
+    DistributedContext,
+    ResumableDistributedSampler,
+    all_reduce_sum,
+    gather_objects,
+    init_distributed,
+    unwrap_model,
+    wrap_model,
+)
+from acvstereo.train.losses import (
+    ground_truth_like,
+    masked_smooth_l1,
+    multi_output_loss,
+    reference_loss_weights,
+    training_mode,
+    valid_disparity_mask,
+)
+from acvstereo.train.observe import RunLog, disparity_panels, format_epoch_summary
+from acvstereo.train.trainer import (
+    Progress,
+    Trainer,
+    capture_rng,
+    find_resume_checkpoint,
+    lr_at_epoch,
+    restore_rng,
+    run_training,
+)
+
+HELPER_SOURCE = '''
+"""Stand-in stereo model and dataset for tests/test_train.py; ``python helper.py CFG OUT [RESUME [DELAY]]``."""
+import sys
+import time
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.utils.data import Dataset
+
+from acvstereo.registry import register_model
+from acvstereo.train import load_config, run_training
+
+
+class TinyStereo(nn.Module):
+    """Soft-argmin over 8 disparity candidates at 1/4; returns [full-res, 1/4] in training."""
+
+    def __init__(self, max_disp):
+        super().__init__()
+        self.features = nn.Sequential(nn.Conv2d(3, 8, 3, padding=1), nn.BatchNorm2d(8), nn.ReLU())
+        self.cost = nn.Conv2d(16, 8, 3, padding=1)
+        self.register_buffer("values", torch.linspace(0, max_disp - 4, 8))
+
+    def forward(self, left, right):
+        left, right = F.avg_pool2d(left, 4), F.avg_pool2d(right, 4)
+        logits = self.cost(torch.cat([self.features(left), self.features(right)], 1))
+        low = (logits.softmax(1) * self.values[None, :, None, None]).sum(1)
+        full = F.interpolate(low[:, None], scale_factor=4, mode="bilinear", align_corners=False)[:, 0]
+        return [full, low] if self.training else [full]
+
+
+@register_model("tiny_test", input_multiple=4)
+def tiny_test(*, max_disp=192, attention_only=False, freeze_attention=False):
+    return TinyStereo(max_disp)
+
+
+class ShiftedPairs(Dataset):
+    """Noise pairs with one disparity each (all pixels valid); a random crop from torch's global RNG."""
+
+    def __init__(self, count, height=32, width=64, delay=0.0, same=False):
+        self.count, self.height, self.width, self.delay, self.same = count, height, width, delay, same
+
+    def __len__(self):
+        return self.count
+
+    def __getitem__(self, index):
+        time.sleep(self.delay)
+        g = torch.Generator().manual_seed(0 if self.same else index)
+        shift = int(torch.randint(4, 24, (1,), generator=g))
+        texture = torch.randn(3, self.height + 8, self.width + 40, generator=g)
+        left, right = texture[:, :, shift:], texture[:, :, :-shift]
+        y, x = (0, 0) if self.same else (int(torch.randint(0, 9, (1,))), int(torch.randint(0, 9, (1,))))
+        crop = (slice(None), slice(y, y + self.height), slice(x, x + self.width))
+        gt = torch.full((self.height, self.width), float(shift))
+        return left[crop].contiguous(), right[crop].contiguous(), gt, gt > 0
+
+
+if __name__ == "__main__":
+    config_path, out_dir, *rest = sys.argv[1:]
+    resume = rest[0] if rest and rest[0] != "-" else None
+    delay = float(rest[1]) if len(rest) > 1 else 0.0
+    run_training(load_config(config_path), out_dir, resume,
+                 train_set=ShiftedPairs(24, delay=delay), val_set=ShiftedPairs(2))
+'''
+
+TINY_CONFIG = {
+    "model": "tiny_test",
+    "max_disp": 32,
+    "batch_size": 4,
+    "seed": 3,
+    "freeze_bn": True,
+    "log_every_steps": 1,
+    "save_every_steps": 2,
+    "steps_per_epoch": 6,
+    "stages": [{"name": "one", "epochs": 2, "lr": 0.01, "lr_milestones": [1], "loss_weights": [1.0, 0.3]}],
+}
+
+
+@pytest.fixture(scope="module")
+def helper(tmp_path_factory) -> object:
+    """The helper module, imported once (registers ``tiny_test``); ``helper.path`` is its file."""
+    path = tmp_path_factory.mktemp("helper") / "train_helper.py"
+    path.write_text(HELPER_SOURCE)
+    if "train_helper" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("train_helper", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules["train_helper"] = module
+    module = sys.modules["train_helper"]
+    module.path = path
+    return module
+
+
+def write_config(folder: Path, **changes) -> Path:
+    raw = json.loads(json.dumps(TINY_CONFIG))
+    raw.update(changes)
+    path = folder / "config.yaml"
+    folder.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def train_records(out: Path, kind: str = "train") -> dict[int, dict]:
+    """Step -> record of ``metrics.jsonl``; records after a resume replace earlier ones."""
+    records = {}
+    for line in (out / "metrics.jsonl").read_text().splitlines():
+        entry = json.loads(line)
+        if entry.get("kind") == kind:
+            records[entry["step"]] = entry
+    return records
+
+
+def subprocess_env() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+
+
+def run_helper(helper, *args, timeout=240) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, str(helper.path), *map(str, args)], capture_output=True,
+                            text=True, timeout=timeout, env=subprocess_env())
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result
+
+
+# ----------------------------------------------------------------------------- losses and schedule
+
+
+def test_masked_smooth_l1_counts_only_valid_pixels():
+    gt = torch.tensor([[[0.0, 5.0, 250.0, 10.0]]])
+    prediction = torch.tensor([[[9.0, 5.5, 0.0, 13.0]]])
+    # Valid: 5.0 (|e|=0.5 -> 0.125) and 10.0 (|e|=3 -> 2.5); 0 and >= max_disp are skipped.
+    assert masked_smooth_l1(prediction, gt, 192) == pytest.approx((0.125 + 2.5) / 2)
+    assert valid_disparity_mask(gt, 192).tolist() == [[[False, True, False, True]]]
+    empty = masked_smooth_l1(prediction.requires_grad_(), torch.zeros_like(gt), 192)
+    assert empty.item() == 0.0 and empty.requires_grad
+
+
+def test_low_resolution_outputs_use_nearest_ground_truth_unscaled():
+    gt = torch.arange(64, dtype=torch.float32).view(1, 8, 8) + 1
+    low = ground_truth_like(gt, torch.zeros(1, 2, 2))
+    assert torch.equal(low, gt[:, ::4, ::4])  # cv2.INTER_NEAREST picks the same pixels
+    outputs = [gt.clone(), gt[:, ::4, ::4] + 1.0]
+    total, terms = multi_output_loss(outputs, gt, [1.0, 0.3], 192)
+    assert terms[0].item() == 0.0 and terms[1].item() == pytest.approx(0.5)
+    assert total.item() == pytest.approx(0.15)
+    with pytest.raises(ValueError, match="2 outputs but 3 loss weights"):
+        multi_output_loss(outputs, gt, [1.0, 0.3, 0.5], 192)
+
+
+def test_reference_loss_weights():
+    assert reference_loss_weights("acvnet", attention_only=True) == (1.0,)
+    assert reference_loss_weights("acvnet_small", freeze_attention=True) == (0.5, 0.7, 1.0)
+    assert reference_loss_weights("acvnet") == (0.5, 0.5, 0.7, 1.0)
+    assert reference_loss_weights("fast_acvnet_plus") == (1.0, 0.3, 0.5, 0.3)
+    assert reference_loss_weights("fast_acvnet", attention_only=True) == (1.0, 0.3)
+    assert reference_loss_weights("fast_acvnet", freeze_attention=True) is None
+    assert reference_loss_weights("unknown") is None
+    assert training_mode(False, True) == "freeze_attention"
+
+
+def test_lr_milestones_halve_or_divide_by_ten():
+    sceneflow = StageConfig(lr=1e-3, lr_milestones=[20, 32, 40, 48, 56], lr_gamma=0.5)
+    assert [lr_at_epoch(sceneflow, e) for e in (0, 19, 20, 31, 32, 63)] == pytest.approx(
+        [1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4, 1e-3 / 32])
+    kitti = StageConfig(lr=1e-3, lr_milestones=[400], lr_gamma=0.1)
+    assert lr_at_epoch(kitti, 399) == pytest.approx(1e-3) and lr_at_epoch(kitti, 400) == pytest.approx(1e-4)
+
+
+# ----------------------------------------------------------------------------- configs
+
+
+def test_shipped_configs_load_by_name_and_validate():
+    names = shipped_configs()
+    for expected in ("acvnet_sceneflow", "acvnet_kitti", "fast_acvnet_sceneflow", "fast_acvnet_plus_kitti",
+                     "synthetic_fast_acvnet"):
+        assert expected in names
+    for name in names:
+        config = load_config(name)
+        validate_config(config, check_paths=False)
+    acv = load_config("acvnet_sceneflow.yaml")
+    assert [s.attention_only for s in acv.stages] == [True, False, False]
+    assert [s.freeze_attention for s in acv.stages] == [False, True, False]
+    assert [s.loss_weights for s in acv.stages] == [[1.0], [0.5, 0.7, 1.0], [0.5, 0.5, 0.7, 1.0]]
+    assert acv.batch_size == 20 and acv.stages[0].lr_milestones == [20, 32, 40, 48, 56]
+    fast = load_config("fast_acvnet_sceneflow")
+    assert [(s.epochs, s.attention_only) for s in fast.stages] == [(24, True), (24, False)]
+    assert fast.stages[1].loss_weights == [1.0, 0.3, 0.5, 0.3]
+    assert resolve_config_path("synthetic_fast_acvnet").is_file()
+
+
+def test_overrides_and_round_trip(tmp_path):
+    config = load_config("synthetic_fast_acvnet", ["batch_size=2", "stages.0.epochs=3", "stages.0.lr=1e-4",
+                                                   "train_data.0.options.n=5", "val_data=null"])
+    assert config.batch_size == 2 and config.stages[0].epochs == 3 and config.stages[0].lr == 1e-4
+    assert config.train_data[0].options["n"] == 5 and config.val_data is None
+    assert config_from_dict(config_to_dict(config)) == config
+    raw = apply_overrides({"a": {"b": [1, 2]}}, ["a.b.1=7", "a.c=x"])
+    assert raw == {"a": {"b": [1, 7], "c": "x"}}
+    single = config_from_dict({"model": "tiny", "stages": [{}], "train_data": {"name": "synthetic"}})
+    assert single.train_data == [DataConfig()]
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"batchsize": 4}, "unknown key 'batchsize', did you mean 'batch_size'"),
+    ({"stages": [{"epoch": 3}]}, "unknown key 'stages.0.epoch', did you mean 'epochs'"),
+    ({"batch_size": "four"}, "batch_size must be int, got str 'four'"),
+    ({"stages": [{"lr": "fast"}]}, "stages.0.lr must be float"),
+    ({"freeze_bn": 1}, "freeze_bn must be bool"),
+    ({"model": "acvnett"}, "unknown model 'acvnett'"),
+    ({"model": "acvnet", "max_disp": 96, "stages": [{"attention_only": True}]},
+     "max_disp must be a positive multiple of 64"),
+    ({"model": "fast_acvnet", "max_disp": 192, "stages": [{"freeze_attention": True}]}, "no frozen-attention stage"),
+    ({"model": "acvnet", "max_disp": 192, "stages": [{"loss_weights": [1.0, 1.0]}]}, "2 weights but 'acvnet' returns 4"),
+    ({"train_data": {"name": "kitti2015", "root": "/nonexistent/kitti"}}, "dataset root not found"),
+    ({"train_data": {"name": "kitty2015", "root": "/tmp"}}, "did you mean 'kitti2015'"),
+    ({"amp": "fp32"}, "amp must be one of none, bf16, fp16"),
+    ({"stages": []}, "at least one training stage"),
+    ({"stages": [{"lr_milestones": [10, 5], "loss_weights": [1.0, 0.3]}]}, "increasing positive epochs"),
+])
+def test_bad_configs_fail_before_training(helper, changes, message):
+    raw = {**json.loads(json.dumps(TINY_CONFIG)), **changes}
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        validate_config(config_from_dict(raw))
+
+
+def test_cli_bad_config_is_one_line_and_trains_nothing(tmp_path, capsys):
+    config = tmp_path / "bad.yaml"
+    config.write_text(yaml.safe_dump({"model": "fast_acvnet", "stages": [{"epochs": 1}], "lrr": 1}))
+    out = tmp_path / "run"
+    assert cli_main(["train", "--config", str(config), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("acvstereo train: error: unknown key 'lrr'")
+    assert len(err.splitlines()) == 1 and not out.exists()
+    assert cli_main(["train", "--config", "no_such_config"]) == 2
+    assert "config not found" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- data order and RNG
+
+
+def test_seeded_samples_depend_only_on_seed_epoch_index(helper):
+    samples = SeededSamples(helper.ShiftedPairs(4), seed=1)
+    torch.manual_seed(123)
+    first = samples[2]
+    torch.manual_seed(999)  # the global RNG does not matter ...
+    assert all(torch.equal(a, b) for a, b in zip(first, samples[2]))
+    samples.set_epoch(0, 1)  # ... the epoch does
+    assert not torch.equal(first[0], samples[2][0])
+    with isolated_rng(5):
+        inside = torch.rand(1)
+    with isolated_rng(5):
+        assert torch.equal(inside, torch.rand(1))
+
+
+def test_sampler_resumes_mid_epoch_and_splits_like_one_process():
+    data = list(range(10))
+    whole = ResumableDistributedSampler(data, num_replicas=1, rank=0, shuffle=True, seed=4)
+    whole.set_position(2, 0)
+    order = list(whole)
+    whole.set_position(2, 3)
+    assert list(whole) == order[3:] and len(whole) == 7
+    shares = []
+    for rank in range(2):
+        part = ResumableDistributedSampler(data, num_replicas=2, rank=rank, shuffle=True, seed=4)
+        part.set_position(2, 0)
+        shares.append(list(part))
+    # The first global batch of 4 is the union of the two ranks' first batches of 2.
+    assert sorted(order[:4]) == sorted(shares[0][:2] + shares[1][:2])
+
+
+def _draw_all() -> tuple:
+    return torch.rand(3).tolist(), float(np.random.rand()), random.random()
+
+
+def test_rng_state_round_trip_is_checkpoint_safe(tmp_path):
+    state = capture_rng()
+    expected = _draw_all()
+    restore_rng(state)
+    assert _draw_all() == expected
+    torch.save(state, tmp_path / "rng.pt")
+    restore_rng(torch.load(tmp_path / "rng.pt", weights_only=True))
+    assert _draw_all() == expected
+
+
+def test_dataset_from_config_normalises_and_crops():
+    data = DataConfig(crop=[32, 48], photometric=True, occlusion_p=1.0, options={"n": 2, "size": [40, 64]})
+    left, right, disparity = as_sample(build_dataset(data)[0])
+    assert left.shape == (3, 32, 48) and disparity.shape == (32, 48)
+    assert left.min() < 0  # ImageNet normalisation applied
+    transform = build_transform(DataConfig())
+    image = torch.full((3, 4, 4), 0.485)
+    assert transform(image, image, torch.ones(4, 4), torch.ones(4, 4, dtype=torch.bool))[0][0].abs().max() < 1e-6
+
+
+def test_as_sample_zeroes_invalid_pixels():
+    item = (torch.zeros(3, 2, 2), torch.zeros(3, 2, 2), torch.full((2, 2), 5.0),
+            torch.tensor([[True, False], [True, True]]))
+    assert as_sample(item)[2].tolist() == [[5.0, 0.0], [5.0, 5.0]]
+
+
+# ----------------------------------------------------------------------------- distributed helpers
+
+
+def test_single_process_helpers_are_no_ops(monkeypatch):
+    for name in ("WORLD_SIZE", "RANK", "LOCAL_RANK"):
+        monkeypatch.delenv(name, raising=False)
+    context = init_distributed("cpu")
+    assert context == DistributedContext() and context.is_main and not context.distributed
+    model = torch.nn.Linear(2, 2)
+    assert wrap_model(model, context) is model and unwrap_model(model) is model
+    assert gather_objects([1], context) == [[1]]
+    assert torch.equal(all_reduce_sum(torch.ones(2), context), torch.ones(2))
+
+
+# ----------------------------------------------------------------------------- observability
+
+
+def test_summary_line_and_pictures(tmp_path):
+    line = format_epoch_summary("full", 3, 64, 300, {"loss": 1.5, "epe": 2.0}, {"epe": 1.25, "d1": 4.5},
+                                5e-4, 12.0)
+    assert line == "[full] epoch 3/64 step 300 loss 1.5000 EPE 2.000 lr 5.00e-04 | val EPE 1.250 D1 4.50% | 12.0 s"
+    panels = disparity_panels(torch.full((4, 6), 3.0), torch.full((4, 6), 4.0))
+    assert set(panels) == {"disparity", "ground_truth", "error"}
+    assert all(p.shape == (4, 6, 3) and p.dtype.name == "uint8" for p in panels.values())
+    log = RunLog(tmp_path, enabled=True)
+    log.scalars("train", {"loss": 1.0}, 1)
+    log.images("val0", panels, 1)
+    log.close()
+    assert json.loads((tmp_path / "metrics.jsonl").read_text())["loss"] == 1.0
+    assert any((tmp_path / "tensorboard").iterdir())
+
+
+# ----------------------------------------------------------------------------- training runs
+
+
+def test_overfits_one_batch(helper, tmp_path):
+    # Four copies of one sample: every epoch is the same single batch.
+    config = config_from_dict({**TINY_CONFIG, "save_every_steps": 0,
+                               "stages": [{"epochs": 30, "lr": 0.05, "loss_weights": [1.0, 0.3]}]})
+    run_training(config, tmp_path / "run", train_set=helper.ShiftedPairs(4, same=True))
+    losses = [r["loss"] for _, r in sorted(train_records(tmp_path / "run").items())]
+    assert len(losses) == 30
+    assert losses[-1] < 0.2 * losses[0], losses
+
+
+def test_stages_chain_weights_and_checkpoints_load_in_registry(helper, tmp_path):
+    stages = [{"name": "a", "epochs": 1, "lr": 0.01, "loss_weights": [1.0, 0.3]},
+              {"name": "b", "epochs": 1, "lr": 1e-30, "loss_weights": [1.0, 0.0]}]
+    config = config_from_dict({**TINY_CONFIG, "stages": stages, "steps_per_epoch": 2, "save_every_steps": 0})
+    result = run_training(config, tmp_path / "run", train_set=helper.ShiftedPairs(8), val_set=helper.ShiftedPairs(2))
+    assert result["progress"]["stage"] == 2 and result["progress"]["global_step"] == 4
+    after_a = read_state_dict(tmp_path / "run" / "stage1_a_epoch0001.ckpt")
+    after_b = read_state_dict(tmp_path / "run" / "last.ckpt")
+    assert all(torch.allclose(after_a[k], after_b[k], atol=1e-6) for k in after_a)  # b started from a
+    model = create_model("tiny_test", max_disp=32, checkpoint=str(tmp_path / "run" / "best.ckpt"))
+    assert model.model_name == "tiny_test"
+    assert math.isfinite(result["val"]["epe"]) and "d1" in result["val"]
+    with pytest.raises(FileExistsError, match="already holds a training run"):
+        run_training(config, tmp_path / "run", train_set=helper.ShiftedPairs(8))
+    assert find_resume_checkpoint("auto", tmp_path / "run") == tmp_path / "run" / "last.ckpt"
+    assert find_resume_checkpoint("auto", tmp_path / "empty") is None
+
+
+def test_cli_trains_synthetic_data_by_config(helper, tmp_path):
+    config = write_config(tmp_path, steps_per_epoch=1, save_every_steps=0,
+                          stages=[{"epochs": 1, "lr": 0.001, "loss_weights": [1.0, 0.3]}],
+                          train_data={"name": "synthetic", "crop": [32, 64], "photometric": True,
+                                      "options": {"n": 4, "size": [40, 72], "max_disp": 32}},
+                          val_data={"name": "synthetic", "options": {"n": 1, "size": [36, 60], "max_disp": 32}})
+    code = ("import sys, train_helper; from acvstereo.cli import main; sys.exit(main(sys.argv[1:]))")
+    env = {**subprocess_env(), "PYTHONPATH": str(helper.path.parent)}
+    out = tmp_path / "run"
+    result = subprocess.run([sys.executable, "-c", code, "train", "--config", str(config), "--out", str(out)],
+                            capture_output=True, text=True, timeout=240, env=env)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "epoch 1/1 step 1" in result.stdout + result.stderr
+    assert read_checkpoint(out / "last.ckpt")["progress"]["global_step"] == 1
+    assert "epe" in train_records(out, "val")[1]  # 36x60 validation padded to the model's multiple
+
+
+def test_ddp_two_processes_match_one_process(helper, tmp_path):
+    """Same global batch (4 = 2 x 2) gives the same parameters: the DistributedSampler's two shares of a
+    batch are the one-process batch, each sample's crop is seeded by its index, every pixel is valid
+    (so the mean of the two per-process losses is the global mean), and ``freeze_bn`` makes
+    BatchNorm use running statistics — batch statistics would differ per process (SyncBatchNorm
+    would fix that too but does not run on the CPU)."""
+    config = write_config(tmp_path, steps_per_epoch=3, save_every_steps=0,
+                          stages=[{"epochs": 1, "lr": 0.01, "loss_weights": [1.0, 0.3]}])
+    run_helper(helper, config, tmp_path / "single")
+    result = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(helper.path),
+         str(config), str(tmp_path / "ddp")], capture_output=True, text=True, timeout=300, env=subprocess_env())
+    assert result.returncode == 0, result.stderr[-3000:]
+    single, ddp = (read_checkpoint(tmp_path / name / "last.ckpt") for name in ("single", "ddp"))
+    assert ddp["world_size"] == 2 and ddp["progress"]["global_step"] == single["progress"]["global_step"] == 3
+    initial = create_model("tiny_test", max_disp=32).state_dict()
+    for key, value in single["model"].items():
+        assert torch.allclose(value.float(), ddp["model"][key].float(), atol=1e-5), key
+    assert any(not torch.equal(initial[k], single["model"][k]) for k in initial)  # it did train
+
+
+def test_sigkill_mid_epoch_then_resume_continues_the_same_curve(helper, tmp_path):
+    config = write_config(tmp_path)
+    run_helper(helper, config, tmp_path / "reference")
+    reference = train_records(tmp_path / "reference")
+    out = tmp_path / "killed"
+    process = subprocess.Popen([sys.executable, str(helper.path), str(config), str(out), "-", "0.1"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=subprocess_env())
+    deadline = time.time() + 180
+    while time.time() < deadline and process.poll() is None:
+        if (out / "metrics.jsonl").exists() and max(train_records(out), default=0) >= 3:
+            break
+        time.sleep(0.05)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    saved = read_checkpoint(out / "last.ckpt")  # readable: written atomically
+    killed_at = max(train_records(out))
+    assert saved["progress"]["stage"] == 0 and saved["progress"]["epoch"] == 0
+    assert 0 < saved["progress"]["batch"] < 6 and killed_at < 12  # really mid-epoch, mid-run
+    run_helper(helper, config, out, "auto")
+    resumed = read_checkpoint(out / "last.ckpt")
+    assert resumed["progress"]["global_step"] == 12 and resumed["progress"]["stage"] == 1
+    records = train_records(out)
+    for step in range(saved["progress"]["global_step"] + 1, 13):
+        assert records[step]["loss"] == pytest.approx(reference[step]["loss"], rel=1e-6, abs=1e-7), step
+    final = read_state_dict(tmp_path / "reference" / "last.ckpt")
+    assert all(torch.allclose(final[k], resumed["model"][k], atol=1e-6) for k in final)
