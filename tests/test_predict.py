@@ -303,3 +303,17 @@ def test_prediction_helpers_use_geometry():
     colours = result.colorize()
     assert colours.shape == (2, 2, 3) and colours.dtype == np.uint8 and np.all(colours[1, 0] == 0)
     np.testing.assert_allclose(result.default_intrinsics(100.0), K)
+
+
+# ----------------------------------------------------------------------------- reference parity
+
+def test_released_checkpoint_through_the_api_matches_the_reference(reference_dir):
+    from conftest import assert_parity
+
+    model = "fast_acvnet_plus"
+    case = torch.load(reference_dir / "fixtures" / f"{model}_cases.pt", weights_only=True)["cases"]["real_160x288"]
+    matcher = StereoMatcher(model, checkpoint=reference_dir / "fixtures" / f"{model}.ckpt")
+    mean, std = torch.tensor(IMAGENET_MEAN).view(3, 1, 1), torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    left, right = (case[side][0] * std + mean for side in ("left", "right"))  # back to [0, 1] RGB
+    result = matcher.predict(left, right)
+    assert_parity([torch.from_numpy(result.disparity)[None]], case["eval_out"], f"{model} via StereoMatcher")
