@@ -1,6 +1,8 @@
 """StereoMatcher / Prediction: every input type and dtype, any size, scale, batches and bad input."""
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,7 @@ from torch import nn
 
 import acvstereo
 from acvstereo.checkpoint import CheckpointError, save_checkpoint
-from acvstereo.errors import InputError
+from acvstereo.errors import AcvStereoError, InputError
 from acvstereo.geometry import intrinsics_matrix
 from acvstereo.predict import IMAGENET_MEAN, IMAGENET_STD, Prediction, StereoMatcher, bundled_checkpoint
 
@@ -37,12 +39,20 @@ class EchoModel(nn.Module):
         return [left[:, 0].clone(), torch.full_like(left[:, 0], 0.25)]
 
 
+@contextlib.contextmanager
+def network_replaced(matcher: StereoMatcher, network: nn.Module):
+    """``matcher`` running ``network`` instead of its model, for the duration of the block."""
+    original, matcher.model = matcher.model, network
+    try:
+        yield matcher
+    finally:
+        matcher.model = original
+
+
 @pytest.fixture()
 def echo(matcher):
-    original = matcher.model
-    matcher.model = EchoModel(matcher.input_multiple)
-    yield matcher
-    matcher.model = original
+    with network_replaced(matcher, EchoModel(matcher.input_multiple)) as replaced:
+        yield replaced
 
 
 def normalised_red(rgb01: np.ndarray) -> np.ndarray:
@@ -317,3 +327,16 @@ def test_released_checkpoint_through_the_api_matches_the_reference(reference_dir
     left, right = (case[side][0] * std + mean for side in ("left", "right"))  # back to [0, 1] RGB
     result = matcher.predict(left, right)
     assert_parity([torch.from_numpy(result.disparity)[None]], case["eval_out"], f"{model} via StereoMatcher")
+
+
+class NaNModel(EchoModel):
+    def forward(self, left, right, return_confidence=False):
+        disparity, confidence = super().forward(left, right, return_confidence)
+        return [disparity * float("nan"), confidence]
+
+
+def test_non_finite_network_output_is_a_clear_error(matcher):
+    image = random_rgb(16, 16)
+    with network_replaced(matcher, NaNModel(matcher.input_multiple)):
+        with pytest.raises(AcvStereoError, match="produced non-finite disparities"):
+            matcher.predict(image, image)

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from .checkpoint import CheckpointError
-from .errors import InputError
+from .errors import AcvStereoError, InputError
 from .geometry import disparity_to_depth, intrinsics_matrix, point_cloud
 from .registry import create_model, model_entry
 from .visualize import colorize
@@ -191,9 +191,8 @@ class StereoMatcher:
         self.model = network.eval().to(self.device)
         self.model_name = model
         self.input_multiple = int(network.input_multiple)
-        mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
-        std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
-        self._mean, self._std = mean, std
+        self._mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
+        self._std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
 
     def predict(
         self, left: Any, right: Any, scale: float = 1.0, batch_size: int = 4
@@ -251,6 +250,9 @@ class StereoMatcher:
                 f"out of memory matching {scaled[1]}x{scaled[0]} px on {self.device}: "
                 f"use a smaller scale (e.g. --scale 0.5) or batch size"
             ) from None
+        if not torch.isfinite(disparity).all():
+            hint = " (fp16 overflowed: use precision='bf16' or 'fp32')" if self.precision == "fp16" else ""
+            raise AcvStereoError(f"{self.model_name} produced non-finite disparities{hint}")
         top = left.shape[-2] - scaled[0]
         maps = torch.stack([disparity, confidence], 1).float()[:, :, top:, : scaled[1]]
         height, width = pairs[0][0].shape[:2]
