@@ -163,7 +163,7 @@ class Trainer:
         self.resume_path: Path | None = None
         self.resume_state: dict[str, Any] | None = None
         self.carried_state: dict[str, torch.Tensor] | None = None
-        self.log: RunLog | None = None
+        self.log = RunLog(self.out_dir, enabled=False)  # replaced by the run's log in fit()
 
     # ------------------------------------------------------------------ public
 
