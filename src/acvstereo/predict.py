@@ -169,9 +169,10 @@ def _chunks(items: list, size: int) -> list[list]:
 class StereoMatcher:
     """A ready-to-use stereo model: weights loaded, eval mode, any input size and type.
 
-    >>> matcher = StereoMatcher("fast_acvnet_plus", checkpoint="generalization.ckpt")
-    >>> result = matcher.predict("left.png", "right.png")
-    >>> result.disparity.shape == result.confidence.shape   # the input's H×W
+    Example::
+
+        matcher = StereoMatcher("fast_acvnet_plus", checkpoint="generalization.ckpt")
+        result = matcher.predict("left.png", "right.png")  # result.disparity: the input's H×W
     """
 
     def __init__(
