@@ -1,0 +1,66 @@
+"""``acvstereo evaluate``: a model on a benchmark with its protocol; table, per-image CSV, JSON."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from ..errors import InputError
+from ..evaluation import PROTOCOLS, evaluate
+from ..registry import create_model
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "evaluate", help="evaluate a model on a benchmark (Scene Flow, KITTI, Middlebury, ETH3D, folder)",
+        description="Evaluate a model with the benchmark's input convention and metrics. Prints the "
+                    "paper's columns (per-image mean as the reference, and pixel-weighted). Existing "
+                    "output files are kept unless --overwrite.",
+    )
+    parser.add_argument("--dataset", required=True, choices=sorted(PROTOCOLS), help="benchmark")
+    parser.add_argument("--root", required=True, help="dataset root (folder: a folder or a list file)")
+    parser.add_argument("--split", help="split (default: sceneflow test, KITTI val, middlebury training, eth3d train)")
+    parser.add_argument("--model", required=True, help="registered model name")
+    parser.add_argument("--checkpoint", required=True, help="checkpoint file (released format or ours)")
+    parser.add_argument("--max-disp", type=int, default=192, help="maximum disparity (default 192)")
+    parser.add_argument("--limit", type=int, help="evaluate the first N images only")
+    parser.add_argument("--csv", metavar="PATH", help="write per-image metrics as CSV")
+    parser.add_argument("--json", metavar="PATH", help="write the aggregate metrics as JSON")
+    parser.add_argument("--save-dir", metavar="DIR", help="write predictions (KITTI: disp_0/NNNNNN_10.png)")
+    parser.add_argument("--threads", type=int, help="CPU threads for torch")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, … (default cpu)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    parser.set_defaults(func=run)
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    if args.limit is not None and args.limit < 1:
+        raise InputError(f"--limit must be at least 1, got {args.limit}")
+    if args.threads is not None and args.threads < 1:
+        raise InputError(f"--threads must be at least 1, got {args.threads}")
+    for option, path in (("--csv", args.csv), ("--json", args.json)):
+        if path and Path(path).exists() and not args.overwrite:
+            raise InputError(f"{option} file already exists: {path} (pass --overwrite to replace it)")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_outputs(args)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        device = torch.device(args.device)
+    except RuntimeError:
+        raise InputError(f"unknown --device {args.device!r}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"--device {args.device} asked for, but CUDA is not available")
+    model = create_model(args.model, max_disp=args.max_disp, checkpoint=args.checkpoint).to(device)
+    result = evaluate(model, args.dataset, args.root, args.split, max_disp=args.max_disp, limit=args.limit,
+                      save_dir=args.save_dir, overwrite=args.overwrite)
+    result.meta["checkpoint"] = str(args.checkpoint)
+    print(result.table())
+    if args.csv:
+        result.write_csv(args.csv)
+    if args.json:
+        result.write_json(args.json)
+    return 0

@@ -1,0 +1,278 @@
+"""Benchmark evaluation: each protocol's input convention, its metrics, aggregation and reports.
+
+Input conventions of the released evaluation scripts (reference README):
+
+- Scene Flow: bottom-right crop to 512×960 (in general: to the largest size that is a multiple of
+  the model's input multiple), ground truth cropped alike.
+- KITTI 2012/2015: ImageNet-normalise, then pad top and right with zeros to 384×1248 (or the next
+  multiple, if larger); the prediction is cropped back to the image.
+- Middlebury 2014, ETH3D and users' folders: pad top and left with black pixels *before*
+  normalisation to the next multiple; the prediction is cropped back.
+
+Metrics come from :mod:`acvstereo.metrics` on ``0 < gt < max_disp``; the summary holds the
+reference's per-image means (images with < 10 % valid pixels skipped) and the pixel-weighted values.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from . import metrics
+from .data.datasets import StereoDataset, create_dataset
+from .data.transforms import BottomRightCrop, Normalize, PadToMultiple, PadTopRight
+from .errors import InputError
+from .io import write_disparity
+
+__all__ = ["Protocol", "PROTOCOLS", "prepare_inputs", "predict_disparity", "image_tally",
+           "EvaluationResult", "evaluate", "prediction_path"]
+
+CROP_BOTTOM_RIGHT, PAD_TOP_RIGHT, PAD_TOP_LEFT = "crop_bottom_right", "pad_top_right", "pad_top_left"
+STANDARD_COLUMNS = ("epe", "d1", "thres1", "thres2", "thres3")
+ExtraTally = Callable[[np.ndarray, np.ndarray, dict[str, Any], float], metrics.ErrorTally]
+
+
+# ``sample_info`` keys of the extra ground truth, and the files they come from.
+EXTRA_FILES = {"disparity_noc": "the disp_noc ground truth", "foreground": "obj_map", "nonoccluded": "mask0nocc.png"}
+
+
+def _info_array(info: dict[str, Any], key: str) -> np.ndarray:
+    if info.get(key) is None:
+        raise InputError(f"{info['name']}: {EXTRA_FILES[key]} is missing (needed by this benchmark's metrics)")
+    return info[key]
+
+
+def _kitti2012_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
+    noc = _info_array(info, "disparity_noc")
+    return metrics.kitti2012_tally(pred, noc, gt, max_disp)
+
+
+def _kitti2015_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
+    return metrics.kitti2015_tally(pred, gt, _info_array(info, "foreground"), max_disp)
+
+
+def _middlebury_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
+    return metrics.middlebury_tally(pred, gt, _info_array(info, "nonoccluded"), max_disp)
+
+
+def _eth3d_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
+    return metrics.eth3d_tally(pred, gt, None, max_disp)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How one benchmark is evaluated.
+
+    ``dataset``/``split``: the :func:`~acvstereo.data.create_dataset` name and default split;
+    ``convention``: the input convention; ``min_size``: KITTI's fixed padded size; ``region``: a
+    ``sample_info`` mask that restricts every metric (Middlebury: non-occluded); ``extra``: the
+    benchmark-specific tally; ``columns``: what the paper's table prints.
+    """
+
+    name: str
+    dataset: str
+    split: str | None
+    convention: str
+    columns: tuple[str, ...]
+    min_size: tuple[int, int] = (0, 0)
+    crop_size: tuple[int, int] = (512, 960)
+    region: str | None = None
+    extra: ExtraTally | None = None
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "sceneflow": Protocol("sceneflow", "sceneflow", "test", CROP_BOTTOM_RIGHT, STANDARD_COLUMNS),
+    "kitti2012": Protocol(
+        "kitti2012", "kitti2012", "val", PAD_TOP_RIGHT,
+        ("bad2_noc", "bad2_all", "bad3_noc", "bad3_all", "bad4_noc", "bad4_all", "bad5_noc", "bad5_all",
+         "epe_noc", "epe_all"),
+        min_size=(384, 1248), extra=_kitti2012_extra),
+    "kitti2015": Protocol("kitti2015", "kitti2015", "val", PAD_TOP_RIGHT,
+                          ("d1_bg", "d1_fg", "d1_all", "epe", "thres3"), min_size=(384, 1248), extra=_kitti2015_extra),
+    "middlebury": Protocol("middlebury", "middlebury2014", "training", PAD_TOP_LEFT, ("bad2", "epe"),
+                           region="nonoccluded", extra=_middlebury_extra),
+    "eth3d": Protocol("eth3d", "eth3d", "train", PAD_TOP_LEFT, ("bad1", "bad2", "epe"), extra=_eth3d_extra),
+    "folder": Protocol("folder", "folder", None, PAD_TOP_LEFT, STANDARD_COLUMNS),
+}
+
+
+def _protocol(name: str) -> Protocol:
+    if name not in PROTOCOLS:
+        raise InputError(f"unknown benchmark {name!r}: expected one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[name]
+
+
+def _round_down(value: int, multiple: int) -> int:
+    return value // multiple * multiple
+
+
+def _round_up(value: int, multiple: int) -> int:
+    return -(-value // multiple) * multiple
+
+
+def prepare_inputs(
+    left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor,
+    protocol: Protocol, multiple: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
+    """Apply ``protocol``'s input convention to one ``[3,H,W]`` [0, 1] sample.
+
+    Returns the normalised model inputs, the ground truth and valid mask the prediction is scored
+    against (cropped for Scene Flow, untouched otherwise) and ``restore``, which maps a model output
+    ``[..., H', W']`` onto that ground truth's grid.
+    """
+    height, width = left.shape[-2:]
+    normalize = Normalize()
+    if protocol.convention == CROP_BOTTOM_RIGHT:
+        size = [_round_down(min(c, s), multiple) for c, s in zip(protocol.crop_size, (height, width))]
+        if min(size) == 0:
+            raise InputError(f"a {height}x{width} image is smaller than the input multiple {multiple}")
+        left, right, disparity, valid = normalize(*BottomRightCrop(*size)(left, right, disparity, valid))
+        return left, right, disparity, valid, lambda output: output
+    if protocol.convention == PAD_TOP_RIGHT:
+        target = [max(m, _round_up(s, multiple)) for m, s in zip(protocol.min_size, (height, width))]
+        pad = PadTopRight(*target)
+        padded_left, padded_right, _, _ = pad(*normalize(left, right, disparity, valid))
+    else:
+        pad = PadToMultiple(multiple, anchor="top_left")
+        padded_left, padded_right, _, _ = normalize(*pad(left, right, disparity, valid))
+    return padded_left, padded_right, disparity, valid, lambda output: pad.unpad(output, height, width)
+
+
+def predict_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """The model's final eval-mode disparity ``[H, W]`` for normalised ``[3,H,W]`` inputs."""
+    device = next(model.parameters()).device
+    with torch.no_grad():
+        outputs = model(left[None].to(device), right[None].to(device))
+    return outputs[-1][0].float().cpu()
+
+
+def image_tally(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], protocol: Protocol,
+                max_disp: float) -> metrics.ErrorTally:
+    """All of one image's metrics under ``protocol``: the standard columns plus its extras."""
+    region = _info_array(info, protocol.region) if protocol.region else None
+    tally = metrics.standard_tally(pred, gt, region, max_disp)
+    return tally.merge(protocol.extra(pred, gt, info, max_disp)) if protocol.extra else tally
+
+
+def _json_ready(value: Any) -> Any:
+    """NaN becomes None (strict JSON); dicts recursively."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+@dataclass
+class EvaluationResult:
+    """Per-image rows and the aggregate of one evaluation run."""
+
+    protocol: Protocol
+    accumulator: metrics.MetricAccumulator
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready aggregate: per-image means (``epe`` px, rates in percent), ``n_images``,
+        ``n_skipped``, ``pixel_weighted`` and the run's ``meta`` (NaN as null)."""
+        return _json_ready({**self.accumulator.summary(), **self.meta})
+
+    def table(self) -> str:
+        """The paper's columns for this benchmark: per-image means, then pixel-weighted values."""
+        columns = self.protocol.columns
+        mean, pooled = self.accumulator.per_image_mean(), self.accumulator.pixel_weighted()
+        lines = ["".ljust(16) + "".join(c.rjust(10) for c in columns)]
+        for label, values in (("per-image mean", mean), ("pixel-weighted", pooled)):
+            lines.append(label.ljust(16) + "".join(f"{values.get(c, math.nan):10.3f}" for c in columns))
+        lines.append(f"{self.accumulator.n_images} images scored, {len(self.rows) - self.accumulator.n_images} "
+                     f"not scored (< {self.accumulator.min_valid_fraction:.0%} valid pixels or no ground truth)")
+        return "\n".join(lines)
+
+    def write_csv(self, path: str | Path) -> None:
+        """One row per image: name, whether it counts in the mean, valid fraction, metric values."""
+        names = list(dict.fromkeys(k for row in self.rows for k in row))
+        with open(path, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=names, restval="")
+            writer.writeheader()
+            writer.writerows(self.rows)
+
+    def write_json(self, path: str | Path) -> None:
+        """The :meth:`summary` as JSON."""
+        Path(path).write_text(json.dumps(self.summary(), indent=2) + "\n")
+
+
+def prediction_path(save_dir: Path, protocol: Protocol, name: str) -> Path:
+    """Where a prediction is saved: KITTI ``disp_0/<name>.png`` (16-bit, submission layout),
+    otherwise ``<name>.pfm`` (names with folders keep them)."""
+    if protocol.convention == PAD_TOP_RIGHT:
+        return save_dir / "disp_0" / f"{name}.png"
+    return save_dir / f"{name}.pfm"
+
+
+def _build_dataset(protocol: Protocol, root: str | Path, split: str | None,
+                   dataset_kwargs: dict[str, Any]) -> StereoDataset:
+    name = "list" if protocol.name == "folder" and Path(root).is_file() else protocol.dataset
+    return create_dataset(name, root, split if split is not None else protocol.split, **dataset_kwargs)
+
+
+def evaluate(
+    model: nn.Module,
+    benchmark: str,
+    root: str | Path,
+    split: str | None = None,
+    *,
+    max_disp: float = 192,
+    limit: int | None = None,
+    save_dir: str | Path | None = None,
+    overwrite: bool = False,
+    min_size: tuple[int, int] | None = None,
+    progress: bool = True,
+    dataset_kwargs: dict[str, Any] | None = None,
+) -> EvaluationResult:
+    """Evaluate ``model`` (any registered architecture) on ``benchmark`` (a :data:`PROTOCOLS` key).
+
+    ``limit``: the first N images only; ``save_dir``: also write every prediction (see
+    :func:`prediction_path`; existing files are refused unless ``overwrite``); ``min_size``
+    overrides the KITTI fixed padded size (e.g. ``(0, 0)`` for the next multiple only).
+    """
+    protocol = _protocol(benchmark)
+    if min_size is not None:
+        protocol = Protocol(**{**protocol.__dict__, "min_size": tuple(min_size)})
+    dataset = _build_dataset(protocol, root, split, dict(dataset_kwargs or {}))
+    indices = range(len(dataset) if limit is None else min(limit, len(dataset)))
+    names = [dataset.samples[i].name for i in indices]
+    targets = [prediction_path(Path(save_dir), protocol, n) for n in names] if save_dir is not None else []
+    existing = [t for t in targets if t.exists()]
+    if existing and not overwrite:
+        raise InputError(f"{len(existing)} prediction file(s) already exist (e.g. {existing[0]}); "
+                         "pass --overwrite to replace them")
+    multiple = int(getattr(model, "input_multiple", 32))
+    result = EvaluationResult(protocol, metrics.MetricAccumulator(),
+                              meta={"benchmark": protocol.name, "split": split or protocol.split,
+                                    "model": getattr(model, "model_name", type(model).__name__),
+                                    "max_disp": max_disp})
+    model.eval()
+    for position, index in enumerate(tqdm(indices, desc=f"evaluate {protocol.name}", disable=not progress)):
+        left, right, gt, valid, restore = prepare_inputs(*dataset[index], protocol, multiple)
+        pred = restore(predict_disparity(model, left, right)).numpy()
+        if targets:
+            targets[position].parent.mkdir(parents=True, exist_ok=True)
+            write_disparity(targets[position], pred)
+        row: dict[str, Any] = {"name": names[position]}
+        if valid.any():
+            truth = np.where(valid.numpy(), gt.numpy(), 0.0)
+            tally = image_tally(pred, truth, dataset.sample_info(index), protocol, max_disp)
+            row.update(counted=result.accumulator.is_counted(tally), valid_fraction=tally.valid_fraction,
+                       **result.accumulator.add(tally, names[position]))
+        else:
+            row.update(counted=False, valid_fraction=0.0)
+        result.rows.append(row)
+    return result
