@@ -36,7 +36,14 @@ from acvstereo.train.config import (
     shipped_configs,
     validate_config,
 )
-from acvstereo.train.data import SeededSamples, as_sample, build_dataset, build_transform, isolated_rng
+from acvstereo.train.data import (
+    SeededSamples,
+    as_sample,
+    build_dataset,
+    build_training_set,
+    build_transform,
+    isolated_rng,
+)
 from acvstereo.train.distributed import (
     DistributedContext,
     ResumableDistributedSampler,
@@ -56,7 +63,6 @@ from acvstereo.train.losses import (
 )
 from acvstereo.train.observe import RunLog, disparity_panels, format_epoch_summary
 from acvstereo.train.trainer import (
-    Progress,
     Trainer,
     capture_rng,
     find_resume_checkpoint,
@@ -356,6 +362,22 @@ def test_dataset_from_config_normalises_and_crops():
     transform = build_transform(DataConfig())
     image = torch.full((3, 4, 4), 0.485)
     assert transform(image, image, torch.ones(4, 4), torch.ones(4, 4, dtype=torch.bool))[0][0].abs().max() < 1e-6
+
+
+def test_training_sets_concatenate():
+    one = DataConfig(options={"n": 2, "size": [16, 32]})
+    two = DataConfig(options={"n": 3, "size": [16, 32], "seed": 9})
+    assert len(build_training_set([one])) == 2 and len(build_training_set([one, two])) == 5
+
+
+def test_bf16_autocast_and_clipping_run_on_cpu(helper, tmp_path):
+    config = config_from_dict({**TINY_CONFIG, "amp": "bf16", "grad_clip": 0.5, "steps_per_epoch": 2,
+                               "save_every_steps": 0, "stages": [{"epochs": 1, "loss_weights": [1.0, 0.3]}]})
+    trainer = Trainer(config, tmp_path / "run", DistributedContext(), train_set=helper.ShiftedPairs(8))
+    assert trainer.epoch_batches() == 2
+    result = trainer.fit()
+    assert result["progress"]["global_step"] == 2
+    assert all(math.isfinite(r["loss"]) for r in train_records(tmp_path / "run").values())
 
 
 def test_as_sample_zeroes_invalid_pixels():
