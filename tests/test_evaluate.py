@@ -20,18 +20,10 @@ from acvstereo.data.synthetic import generate_pair
 from acvstereo.evaluation import PROTOCOLS, evaluate, image_tally, predict_disparity, prediction_path, prepare_inputs
 from acvstereo.errors import InputError
 from acvstereo.io import read_kitti_disparity, read_pfm, write_kitti_disparity, write_pfm, write_png_rgb
+from predict_fixtures import one_thread  # noqa: F401  (autouse fixture: one torch thread)
 
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
 STD = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One torch thread: the machine is shared, and tiny inputs gain nothing from more."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +50,14 @@ def _write_pfm(path: Path, disparity: np.ndarray) -> None:
     write_pfm(path, disparity)
 
 
-def _write_png16(path: Path, disparity: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_kitti_disparity(path, disparity)
+def _write_kitti_frame(folder: Path, names: tuple[str, str, str, str], frame: str, pair: dict,
+                       disparity: np.ndarray) -> None:
+    """Views and ``occ``/``noc`` ground truth (``noc``: occluded pixels dropped) of one KITTI frame."""
+    left, right, occ, noc = (folder / name / frame for name in names)
+    _write_views(left, right, pair)
+    for path, values in ((occ, disparity), (noc, np.where(pair["occlusion"], 0.0, disparity))):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_kitti_disparity(path, values)
 
 
 def _read_views(left_path: Path, right_path: Path) -> tuple[torch.Tensor, torch.Tensor]:
@@ -128,10 +125,8 @@ def test_kitti2015_pads_top_right_to_384x1248_and_scores_foreground(tmp_path, mo
     root, frame = tmp_path / "kitti15", "000001_10.png"
     pair = _pair(1, (48, 96))
     training = root / "training"
-    _write_views(training / "image_2" / frame, training / "image_3" / frame, pair)
     sparse = np.where(np.arange(96)[None, :] % 3 == 0, 0.0, pair["disparity"]).astype(np.float32)
-    _write_png16(training / "disp_occ_0" / frame, sparse)
-    _write_png16(training / "disp_noc_0" / frame, np.where(pair["occlusion"], 0.0, sparse))
+    _write_kitti_frame(training, ("image_2", "image_3", "disp_occ_0", "disp_noc_0"), frame, pair, sparse)
     obj = np.zeros((48, 96), np.uint8)
     obj[:, 40:] = 3
     (training / "obj_map").mkdir()
@@ -153,9 +148,7 @@ def test_kitti2012_noc_and_all_and_test_split_submission(tmp_path, model_and_che
     root, frame = tmp_path / "kitti12", "000180_10.png"
     pair = _pair(2, (64, 128))
     training = root / "training"
-    _write_views(training / "colored_0" / frame, training / "colored_1" / frame, pair)
-    _write_png16(training / "disp_occ" / frame, pair["disparity"])
-    _write_png16(training / "disp_noc" / frame, np.where(pair["occlusion"], 0.0, pair["disparity"]))
+    _write_kitti_frame(training, ("colored_0", "colored_1", "disp_occ", "disp_noc"), frame, pair, pair["disparity"])
     # min_size (0, 0): pad to the next multiple only (64x128 already is one) to keep the test fast.
     result = evaluate(model, "kitti2012", root, min_size=(0, 0), progress=False)
     left, right = _read_views(training / "colored_0" / frame, training / "colored_1" / frame)
