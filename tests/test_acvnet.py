@@ -17,19 +17,8 @@ from acvstereo.models.acvnet import ACVNet
 from acvstereo.modules.conv_bn import convbn, convbn_3d, convbn_3d_pair, deconvbn_3d, init_gwc_weights
 from acvstereo.modules.feature_resnet import BasicBlock, FeatureResNet
 from acvstereo.modules.hourglass import Hourglass
-from acvstereo.modules.patch_attention import (
-    attention_filtered_volume,
-    attention_logits,
-    multi_level_patch_volume,
-    patch_conv,
-)
-from acvstereo.modules.regression import (
-    cost_head,
-    disparity_probability,
-    disparity_regression,
-    predict_disparity,
-    probability_near,
-)
+from acvstereo.modules import patch_attention as mapm
+from acvstereo.modules import regression as reg
 from acvstereo.modules.window_attention import WindowAttention3d, padding_attention_mask
 from conftest import assert_parity
 
@@ -301,17 +290,17 @@ def test_hourglass_keeps_shape():
 
 
 def test_patch_conv_is_depthwise_and_size_preserving():
-    conv = patch_conv(4, dilation=3)
+    conv = mapm.patch_conv(4, dilation=3)
     assert conv.weight.shape == (4, 1, 1, 3, 3) and conv.bias is None
     assert conv(torch.randn(1, 4, 2, 9, 9)).shape == (1, 4, 2, 9, 9)
 
 
 def test_multi_level_patch_volume_applies_each_level_to_its_groups():
-    patch, levels = patch_conv(5, 1), [patch_conv(2, 1), patch_conv(3, 2)]
+    patch, levels = mapm.patch_conv(5, 1), [mapm.patch_conv(2, 1), mapm.patch_conv(3, 2)]
     with torch.no_grad():
         patch.weight.zero_()[:, 0, 0, 1, 1] = 1.0  # identity
     volume = torch.randn(1, 5, 2, 6, 6)
-    out = multi_level_patch_volume(volume, patch, levels)
+    out = mapm.multi_level_patch_volume(volume, patch, levels)
     torch.testing.assert_close(out[:, :2], levels[0](volume[:, :2]))
     torch.testing.assert_close(out[:, 2:], levels[1](volume[:, 2:]))
 
@@ -319,27 +308,27 @@ def test_multi_level_patch_volume_applies_each_level_to_its_groups():
 def test_attention_logits_chains_stem_hourglass_head():
     stem, hourglass, head = nn.Identity(), nn.Identity(), nn.Conv3d(3, 1, 1)
     volume = torch.randn(1, 3, 2, 4, 4)
-    torch.testing.assert_close(attention_logits(volume, stem, hourglass, head), head(volume))
+    torch.testing.assert_close(mapm.attention_logits(volume, stem, hourglass, head), head(volume))
 
 
 def test_attention_filtered_volume_is_softmax_over_disparity_times_volume():
     logits, volume = torch.randn(1, 1, 5, 3, 3), torch.randn(1, 4, 5, 3, 3)
-    filtered = attention_filtered_volume(logits, volume)
+    filtered = mapm.attention_filtered_volume(logits, volume)
     torch.testing.assert_close(filtered, volume * logits.softmax(dim=2))
-    torch.testing.assert_close(attention_filtered_volume(logits, torch.ones(1, 2, 5, 3, 3)).sum(2), torch.ones(1, 2, 3, 3))
+    torch.testing.assert_close(mapm.attention_filtered_volume(logits, torch.ones(1, 2, 5, 3, 3)).sum(2), torch.ones(1, 2, 3, 3))
 
 
 def test_regression_functions():
     probability = torch.zeros(1, 6, 1, 2)
     probability[0, 2, 0, 0], probability[0, 3, 0, 0] = 0.5, 0.5
     probability[0, 0, 0, 1], probability[0, 5, 0, 1] = 0.5, 0.5
-    disparity = disparity_regression(probability)
+    disparity = reg.disparity_regression(probability)
     torch.testing.assert_close(disparity, torch.tensor([[[2.5, 2.5]]]))
-    torch.testing.assert_close(probability_near(probability, disparity), torch.tensor([[[1.0, 0.0]]]))
+    torch.testing.assert_close(reg.probability_near(probability, disparity), torch.tensor([[[1.0, 0.0]]]))
     cost = torch.randn(1, 1, 3, 2, 2)
-    probability = disparity_probability(cost, 12, (8, 8))
+    probability = reg.disparity_probability(cost, 12, (8, 8))
     assert probability.shape == (1, 12, 8, 8)
     torch.testing.assert_close(probability.sum(1), torch.ones(1, 8, 8))
-    torch.testing.assert_close(predict_disparity(cost, 12, (8, 8)), disparity_regression(probability))
-    head = cost_head(4)
+    torch.testing.assert_close(reg.predict_disparity(cost, 12, (8, 8)), reg.disparity_regression(probability))
+    head = reg.cost_head(4)
     assert head(torch.randn(1, 4, 3, 4, 4)).shape == (1, 1, 3, 4, 4) and head[2].bias is None

@@ -50,6 +50,12 @@ class ACVNet(nn.Module):
     Outputs (list of ``[B,H,W]``): train ``[pred_attention, pred0, pred1, pred2]``
     (``[pred0, pred1, pred2]`` with ``freeze_attention``), eval ``[pred2]``, attention-only
     ``[pred_attention]`` in both modes.
+
+    Args: ``max_disp`` (multiple of 64; volumes hold ``max_disp // 4`` levels), ``attention_only``
+    (training stage 1: attention branch only), ``freeze_attention`` (stage 2: features and attention
+    run under ``no_grad``), ``attention_channels`` (32 released, 16 first release) and
+    ``attention_key_suffix`` (``"_"`` gives the released ``dres1_att_`` keys, ``""`` the first
+    release's ``dres1_att``).
     """
 
     input_multiple = 16
