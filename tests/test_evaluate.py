@@ -137,8 +137,9 @@ def test_kitti2015_pads_top_right_to_384x1248_and_scores_foreground(tmp_path, mo
     left, right = _read_views(training / "image_2" / frame, training / "image_3" / frame)
     pred = _run(model, *_kitti_pad_inputs(left, right, (384, 1248)))[384 - 48:, :96]
     gt, _ = read_kitti_disparity(training / "disp_occ_0" / frame)
-    tally = metrics.standard_tally(pred, gt).merge(metrics.kitti2015_tally(pred, gt, obj))
-    _assert_summary(summary, [tally], ("d1_bg", "d1_fg", "d1_all"))
+    gt_noc, _ = read_kitti_disparity(training / "disp_noc_0" / frame)
+    tally = metrics.standard_tally(pred, gt).merge(metrics.kitti2015_tally(pred, gt, obj, gt_noc=gt_noc))
+    _assert_summary(summary, [tally], ("d1_bg", "d1_fg", "d1_all", "d1_bg_noc", "d1_fg_noc", "d1_all_noc"))
     saved, _ = read_kitti_disparity(tmp_path / "pred" / "disp_0" / frame)
     assert np.abs(saved - np.clip(pred, 0, None)).max() <= 1 / 512 + 1e-6
 

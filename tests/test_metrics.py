@@ -76,6 +76,11 @@ def test_kitti2012_noc_and_all():
 def test_kitti2015_background_foreground():
     values = metrics.kitti2015_tally(PRED, GT, OBJ_MAP).values()
     assert values == pytest.approx({"d1_all": 20.0, "d1_bg": 0.0, "d1_fg": 100 / 3})
+    gt_noc = GT.copy()
+    gt_noc[0, 1] = 0  # the only D1 outlier (a foreground pixel) is occluded
+    with_noc = metrics.kitti2015_tally(PRED, GT, OBJ_MAP, gt_noc=gt_noc).values()
+    assert with_noc == pytest.approx({"d1_all": 20.0, "d1_bg": 0.0, "d1_fg": 100 / 3,
+                                      "d1_all_noc": 0.0, "d1_bg_noc": 0.0, "d1_fg_noc": 0.0})
     no_foreground = metrics.kitti2015_tally(PRED, GT, np.zeros_like(OBJ_MAP)).values()
     assert math.isnan(no_foreground["d1_fg"]) and no_foreground["d1_bg"] == pytest.approx(20.0)
 

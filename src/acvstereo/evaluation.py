@@ -56,7 +56,7 @@ def _kitti2012_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max
 
 
 def _kitti2015_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
-    return metrics.kitti2015_tally(pred, gt, _info_array(info, "foreground"), max_disp)
+    return metrics.kitti2015_tally(pred, gt, _info_array(info, "foreground"), max_disp, info.get("disparity_noc"))
 
 
 def _middlebury_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
@@ -96,7 +96,7 @@ PROTOCOLS: dict[str, Protocol] = {
          "epe_noc", "epe_all"),
         min_size=(384, 1248), extra=_kitti2012_extra),
     "kitti2015": Protocol("kitti2015", "kitti2015", "val", PAD_TOP_RIGHT,
-                          ("d1_bg", "d1_fg", "d1_all", "epe", "thres3"), min_size=(384, 1248), extra=_kitti2015_extra),
+                          ("d1_bg", "d1_fg", "d1_all", "d1_bg_noc", "d1_fg_noc", "d1_all_noc", "epe"), min_size=(384, 1248), extra=_kitti2015_extra),
     "middlebury": Protocol("middlebury", "middlebury2014", "training", PAD_TOP_LEFT, ("bad2", "epe"),
                            region="nonoccluded", extra=_middlebury_extra),
     "eth3d": Protocol("eth3d", "eth3d", "train", PAD_TOP_LEFT, ("bad1", "bad2", "epe"), extra=_eth3d_extra),
@@ -189,7 +189,7 @@ class EvaluationResult:
         """The paper's columns for this benchmark: per-image means, then pixel-weighted values."""
         columns = self.protocol.columns
         mean, pooled = self.accumulator.per_image_mean(), self.accumulator.pixel_weighted()
-        lines = ["".ljust(16) + "".join(c.rjust(10) for c in columns)]
+        lines = ["(epe px, rest %)".ljust(16) + "".join(c.rjust(10) for c in columns)]
         for label, values in (("per-image mean", mean), ("pixel-weighted", pooled)):
             lines.append(label.ljust(16) + "".join(f"{values.get(c, math.nan):10.3f}" for c in columns))
         lines.append(f"{self.accumulator.n_images} images scored, {len(self.rows) - self.accumulator.n_images} "

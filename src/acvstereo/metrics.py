@@ -171,17 +171,20 @@ def kitti2012_tally(
 
 
 def kitti2015_tally(
-    pred: Any, gt: Any, obj_map: Any, max_disp: float = DEFAULT_MAX_DISP
+    pred: Any, gt: Any, obj_map: Any, max_disp: float = DEFAULT_MAX_DISP, gt_noc: Any = None
 ) -> ErrorTally:
-    """KITTI 2015 ``d1_bg`` / ``d1_fg`` / ``d1_all`` (percent); ``obj_map > 0`` marks foreground."""
+    """KITTI 2015 ``d1_bg`` / ``d1_fg`` / ``d1_all`` (percent) on all pixels (``disp_occ_0``);
+    ``obj_map > 0`` marks foreground. With ``gt_noc`` (``disp_noc_0``) also ``d1_*_noc``, the
+    leaderboard's non-occluded columns. The valid fraction is that of ``gt``."""
     obj = _as_array(obj_map) > 0
-    tallies = []
-    for suffix, region in (("_all", None), ("_bg", ~obj), ("_fg", obj)):
-        abs_err, gt_valid, fraction = _region_errors(pred, gt, region, max_disp)
-        tallies.append(_tally(abs_err, {f"d1{suffix}": _d1_outliers(abs_err, gt_valid)},
-                              None, fraction))
-    every, bg, fg = tallies
-    return every.merge(bg).merge(fg)
+    truths = (("", gt), ("_noc", gt_noc)) if gt_noc is not None else (("", gt),)
+    tally = None
+    for suffix, truth in truths:
+        for region_name, region in (("all", None), ("bg", ~obj), ("fg", obj)):
+            abs_err, gt_valid, fraction = _region_errors(pred, truth, region, max_disp)
+            part = _tally(abs_err, {f"d1_{region_name}{suffix}": _d1_outliers(abs_err, gt_valid)}, None, fraction)
+            tally = part if tally is None else tally.merge(part)
+    return tally
 
 
 def eth3d_tally(
