@@ -1,0 +1,255 @@
+"""GwcNet/PSMNet baselines, the ACV / Fast-ACV / VAP plug-ins, the ablations and the profiler."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from acvstereo import cli
+from acvstereo.modules.feature_resnet import FeatureResNet
+from acvstereo.modules.hourglass import Hourglass
+from acvstereo.modules.psm_hourglass import PSMHourglass
+from acvstereo.modules.spp import SpatialPyramidPooling
+from acvstereo.modules.volumes import concat_volume
+from acvstereo.models.gwcnet import deep_supervision_weights
+from acvstereo.profiling import (
+    _attribute,
+    count_flops,
+    count_parameters,
+    parse_size,
+    profile_model,
+    stage_breakdown,
+    stage_modules,
+)
+from acvstereo.registry import create_model
+
+# Paper Tabs. "acv", "acv_performance", "vs_cascade" (millions of parameters).
+PAPER_PARAMS = {
+    "gwcnet": 6.91, "gwc_att": 7.02, "gwc_att_hg": 7.40, "gwc_att_hg_s": 7.40, "gwc_acv_3": 7.40,
+    "gwcnet_acv": 7.40, "gwc_acv_2": 6.22, "gwc_acv_1": 5.04, "gwc_acv_0": 3.86, "psmnet": 5.22,
+    "psmnet_acv": 5.53, "psmnet_fast_acv": 4.52, "gwcnet_fast_acv": 5.35,
+}
+# (numerator, denominator, paper ratio) of FLOPs at 960x512 (Tab. "vs_cascade").
+PAPER_FLOP_RATIOS = [
+    ("gwcnet_fast_acv", "gwcnet", 456.5 / 976.4),
+    ("psmnet_fast_acv", "psmnet", 436.8 / 961.9),
+    ("gwcnet_acv", "gwcnet", 1071.9 / 976.4),
+]
+ACV_FAMILY = ["gwcnet", "gwcnet_vap", "gwcnet_acv", "gwc_att", "gwc_att_hg", "gwc_acv_0", "gwc_acv_1"]
+PSM_FAMILY = ["psmnet", "psmnet_vap", "psmnet_acv"]
+FAST_FAMILY = ["gwcnet_fast_acv", "psmnet_fast_acv"]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny 3D volumes run fastest on one thread (and do not fight other processes for cores)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("name, paper", sorted(PAPER_PARAMS.items()))
+def test_parameter_counts_match_the_paper(name, paper):
+    count = count_parameters(create_model(name))
+    assert abs(count / 1e6 - paper) / paper < 0.03, f"{name}: {count} vs {paper} M"
+
+
+def test_gwc_acv_2_is_the_papers_acvnet():
+    assert count_parameters(create_model("gwc_acv_2")) == count_parameters(create_model("acvnet_small"))
+
+
+@pytest.mark.parametrize("numerator, denominator, paper", PAPER_FLOP_RATIOS)
+def test_flop_ratios_match_the_paper(numerator, denominator, paper):
+    ratio = count_flops(numerator, 512, 960, convention="paper") / count_flops(denominator, 512, 960, convention="paper")
+    assert abs(ratio - paper) / paper < 0.10, f"{numerator}/{denominator} = {ratio:.3f}, paper {paper:.3f}"
+
+
+def test_paper_convention_reproduces_the_gwcnet_count():
+    paper_macs = count_flops("gwcnet", 512, 960, convention="paper")
+    assert abs(paper_macs / 1e9 - 976.4) / 976.4 < 0.03
+    assert count_flops("gwcnet", 512, 960) > 2 * paper_macs * 0.6  # torch: 2 per MAC, deconvs by input
+
+
+def test_count_flops_rejects_an_unknown_convention():
+    with pytest.raises(ValueError, match="convention"):
+        count_flops("gwcnet", 64, 128, convention="thop")
+
+
+def _pair(height, width, batch=1, seed=0):
+    generator = torch.Generator().manual_seed(seed)
+    return tuple(torch.randn(batch, 3, height, width, generator=generator) for _ in range(2))
+
+
+def _forward_backward(name, height, width, batch, **kwargs):
+    torch.manual_seed(0)
+    model = create_model(name, max_disp=64, **kwargs).train()
+    left, right = _pair(height, width, batch)
+    outputs = model(left, right)
+    assert len(outputs) == len(model.loss_weights)
+    assert all(out.shape == (batch, height, width) and torch.isfinite(out).all() for out in outputs)
+    sum(weight * out.mean() for weight, out in zip(model.loss_weights, outputs)).backward()
+    trained = [p for p in model.parameters() if p.grad is not None and p.grad.abs().sum() > 0]
+    assert len(trained) > 0.8 * len(list(model.parameters()))
+    model.eval()
+    with torch.no_grad():
+        (final,) = model(left, right)
+    assert final.shape == (batch, height, width)
+    return model, outputs
+
+
+@pytest.mark.parametrize("name", ACV_FAMILY + PSM_FAMILY)
+def test_forward_and_backward(name):
+    _forward_backward(name, 16, 32, batch=2 if name in PSM_FAMILY else 1)
+
+
+@pytest.mark.parametrize("name", FAST_FAMILY)
+def test_fast_acv_plugins_forward_and_backward(name):
+    model, _ = _forward_backward(name, 32, 64, batch=2, k=8)
+    assert model.volume.sampler.k == 8
+
+
+def test_attention_supervision_is_a_training_setting():
+    supervised, unsupervised = create_model("gwc_att_hg_s"), create_model("gwc_att_hg")
+    assert supervised.supervise_attention and not unsupervised.supervise_attention
+    assert count_parameters(supervised) == count_parameters(unsupervised)
+    assert len(supervised.loss_weights) == len(unsupervised.loss_weights) + 1 == 5
+    assert not create_model("gwc_att").supervise_attention
+
+
+def test_attention_only_mode():
+    model = create_model("gwcnet_acv", max_disp=64, attention_only=True).train()
+    (attention,) = model(*_pair(16, 32))
+    assert attention.shape == (1, 16, 32) and model.loss_weights == (1.0,)
+    with pytest.raises(ValueError, match="no attention branch"):
+        create_model("gwcnet", attention_only=True)
+    with pytest.raises(ValueError, match="not supervised"):
+        create_model("gwc_att_hg", attention_only=True)
+
+
+def test_bad_sizes_and_options_are_one_line_errors():
+    with pytest.raises(ValueError, match="multiple of 64"):
+        create_model("gwcnet_acv", max_disp=96)
+    with pytest.raises(ValueError, match="k must be"):
+        create_model("gwcnet_fast_acv", k=50)
+    with pytest.raises(ValueError, match="divisible by 32"):
+        create_model("psmnet_fast_acv", max_disp=64, k=8).eval()(*_pair(16, 32))
+
+
+def test_fast_acvnet_k_is_a_parameter():
+    for k in (16, 24, 32, 48):
+        assert create_model("fast_acvnet", k=k).sampler.k == k
+
+
+def test_deep_supervision_weights():
+    assert deep_supervision_weights(4) == (0.5, 0.5, 0.7, 1.0)
+    assert deep_supervision_weights(3) == (0.5, 0.7, 1.0)
+    assert deep_supervision_weights(1) == (1.0,)
+    assert deep_supervision_weights(0) == ()
+
+
+# ----------------------------------------------------------------------------- shared blocks
+
+
+def test_concat_volume_can_zero_the_left_half():
+    left, right = torch.ones(1, 2, 3, 5), torch.ones(1, 2, 3, 5)
+    masked = concat_volume(left, right, 4, zero_left_invalid=True)
+    assert torch.equal(masked[:, :2], masked[:, 2:])  # both halves zero exactly where x < d
+    assert masked[0, 0, 3, 0, :3].sum() == 0 and masked[0, 0, 3, 0, 3:].sum() == 2
+    assert concat_volume(left, right, 4)[:, :2].min() == 1
+
+
+def test_hourglass_without_window_attention():
+    plain = Hourglass(4, window_attention=False)
+    assert plain.attention_block is None
+    assert count_parameters(plain) < count_parameters(Hourglass(4))
+    assert plain(torch.randn(1, 4, 8, 8, 8)).shape == (1, 4, 8, 8, 8)
+
+
+def test_feature_levels_are_the_forward_channels():
+    features = FeatureResNet().eval()
+    image = torch.randn(1, 3, 16, 16)
+    with torch.no_grad():
+        levels = features.levels(image)
+        assert [level.shape[1] for level in levels] == [64, 128, 128]
+        assert torch.equal(torch.cat(levels, dim=1), features(image))
+
+
+def test_spp_and_psm_hourglass_shapes():
+    spp = SpatialPyramidPooling().eval()
+    assert spp(torch.randn(1, 128, 6, 10)).shape == (1, 128, 6, 10)
+    out, pre, post = PSMHourglass(4)(torch.randn(1, 4, 8, 8, 8), None, None)
+    assert out.shape == (1, 4, 8, 8, 8) and pre.shape == post.shape == (1, 8, 4, 4, 4)
+
+
+# ----------------------------------------------------------------------------- profiling
+
+
+def test_parse_size():
+    assert parse_size("512x960") == (512, 960)
+    for bad in ("512", "0x3", "ax3", "1x2x3"):
+        with pytest.raises(ValueError, match="HxW"):
+            parse_size(bad)
+
+
+def test_attribution_rule():
+    totals = dict.fromkeys(("feature_extraction", "cost_volume", "aggregation", "prediction"), 0.0)
+    marks = [(0.001, "feature_extraction"), (0.003, None), (0.004, "aggregation"), (0.006, None)]
+    _attribute(marks, 0.0, 0.010, totals)
+    assert totals == pytest.approx({"feature_extraction": 3.0, "cost_volume": 0.0, "aggregation": 7.0,
+                                    "prediction": 0.0})
+
+
+def test_stage_modules_of_released_and_plugin_models():
+    acvnet = stage_modules(create_model("acvnet_small"))
+    assert acvnet["feature_extraction"][0] is not None and len(acvnet["prediction"]) == 3
+    plugin = create_model("gwcnet")
+    assert stage_modules(plugin)["aggregation"] == [plugin.aggregation]
+    with pytest.raises(ValueError, match="stages"):
+        stage_modules(torch.nn.Linear(2, 2))
+
+
+def test_stage_breakdown_covers_the_forward():
+    model = create_model("gwc_acv_0", max_disp=64).eval()
+    stages, total = stage_breakdown(model, *_pair(16, 32), repeats=1)
+    assert all(ms > 0 for ms in stages.values())
+    assert sum(stages.values()) == pytest.approx(total, rel=1e-6)
+
+
+def test_profile_model_without_timing():
+    profile = profile_model("psmnet", 64, 128, timing=False)
+    assert profile.parameters == count_parameters(create_model("psmnet"))
+    assert profile.paper_macs < profile.flops and profile.total_ms is None
+
+
+def test_profile_command_json_and_errors(tmp_path, capsys):
+    target = tmp_path / "profile.json"
+    assert cli.main(["profile", "gwc_acv_0", "--size", "16x32", "--repeats", "1", "--json", str(target)]) == 0
+    (row,) = json.loads(target.read_text())
+    assert row["model"] == "gwc_acv_0" and set(row["stage_ms"]) == {
+        "feature_extraction", "cost_volume", "aggregation", "prediction"}
+    assert "gwc_acv_0" in capsys.readouterr().out
+    assert cli.main(["profile", "gwc_acv_0", "--no-timing", "--json", str(target)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert cli.main(["profile"]) == 2
+    assert cli.main(["profile", "gwcnet", "--size", "20x32", "--no-timing"]) == 2
+    assert "divisible by 16" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def test_one_trainer_step(tmp_path):
+    from acvstereo.train import run_training
+    from acvstereo.train.config import config_from_dict
+
+    weights = list(create_model("gwc_acv_0", max_disp=64).loss_weights)
+    config = config_from_dict({
+        "model": "gwc_acv_0", "max_disp": 64, "batch_size": 1, "steps_per_epoch": 1, "device": "cpu",
+        "stages": [{"epochs": 1, "loss_weights": weights}], "val_data": None,
+        "train_data": [{"name": "synthetic", "options": {"n": 1, "size": [16, 32]}}],
+        "log_every_steps": 1, "log_images": 0,
+    })
+    run_training(config, tmp_path / "run")
+    assert (tmp_path / "run" / "last.ckpt").is_file()
