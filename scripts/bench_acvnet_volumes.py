@@ -17,6 +17,8 @@ import torch
 
 from acvstereo import create_model
 from acvstereo.models import acvnet as acvnet_module
+from acvstereo.modules.patch_attention import attention_filtered_volume
+from acvstereo.modules.volumes import concat_volume, groupwise_correlation_volume
 
 
 def loop_groupwise_correlation(left: torch.Tensor, right: torch.Tensor, num_disp: int, num_groups: int) -> torch.Tensor:
@@ -39,16 +41,34 @@ def loop_concat_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int) -
     return volume.contiguous()
 
 
+def loop_attention_concat_volume(
+    logits: torch.Tensor, left: torch.Tensor, right: torch.Tensor, num_disp: int
+) -> torch.Tensor:
+    """Released order: build the whole concatenation volume with the loop, then filter it."""
+    return attention_filtered_volume(logits, loop_concat_volume(left, right, num_disp))
+
+
+# Volume builders the model module may import, and their reference-loop stand-ins.
+_LOOP_VERSIONS = {
+    "groupwise_correlation_volume": loop_groupwise_correlation,
+    "concat_volume": loop_concat_volume,
+    "attention_concat_volume": loop_attention_concat_volume,
+}
+
+
 @contextmanager
 def loop_volumes():
     """Make the ACVNet model module build its volumes with the reference loops."""
-    saved = acvnet_module.groupwise_correlation_volume, acvnet_module.concat_volume
-    acvnet_module.groupwise_correlation_volume = loop_groupwise_correlation
-    acvnet_module.concat_volume = loop_concat_volume
+    saved = {name: getattr(acvnet_module, name) for name in _LOOP_VERSIONS if hasattr(acvnet_module, name)}
+    if len(saved) < 2:
+        raise RuntimeError(f"acvstereo.models.acvnet builds volumes with unknown functions (found {sorted(saved)})")
+    for name in saved:
+        setattr(acvnet_module, name, _LOOP_VERSIONS[name])
     try:
         yield
     finally:
-        acvnet_module.groupwise_correlation_volume, acvnet_module.concat_volume = saved
+        for name, function in saved.items():
+            setattr(acvnet_module, name, function)
 
 
 def best_time(function, repeats: int) -> tuple[float, object]:
@@ -88,7 +108,7 @@ def main() -> None:
             return gwc(features_left, features_right, num_disp, 40), concat(concat_left, concat_right, num_disp)
 
         vol_ours, (gwc_a, cat_a) = best_time(
-            lambda: build(acvnet_module.groupwise_correlation_volume, acvnet_module.concat_volume), 3
+            lambda: build(groupwise_correlation_volume, concat_volume), 3
         )
         vol_loop, (gwc_b, cat_b) = best_time(lambda: build(loop_groupwise_correlation, loop_concat_volume), 3)
 
