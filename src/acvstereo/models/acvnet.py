@@ -17,19 +17,17 @@ from ..modules.feature_resnet import FeatureResNet
 from ..modules.hourglass import Hourglass
 from ..modules.patch_attention import (
     MAPM_LEVELS,
-    attention_filtered_volume,
+    attention_concat_volume,
     attention_logits,
     multi_level_patch_volume,
     patch_conv,
 )
 from ..modules.regression import (
     cost_head,
-    disparity_probability,
-    disparity_regression,
     predict_disparity,
-    probability_near,
+    upsampled_regression,
 )
-from ..modules.volumes import concat_volume, groupwise_correlation_volume
+from ..modules.volumes import groupwise_correlation_volume
 from ..registry import register_model
 from ._checks import check_stereo_pair
 
@@ -123,10 +121,10 @@ class ACVNet(nn.Module):
     def _aggregate(
         self, features_left: torch.Tensor, features_right: torch.Tensor, logits: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        concat = concat_volume(
-            self.concatconv(features_left), self.concatconv(features_right), self.max_disp // 4
+        volume = attention_concat_volume(
+            logits, self.concatconv(features_left), self.concatconv(features_right), self.max_disp // 4
         )
-        cost0 = self.dres0(attention_filtered_volume(logits, concat))
+        cost0 = self.dres0(volume)
         cost0 = self.dres1(cost0) + cost0
         out1 = self.dres2(cost0)
         out2 = self.dres3(out1)
@@ -149,21 +147,28 @@ class ACVNet(nn.Module):
         with grad_context:
             features_left, features_right, logits = self._features_and_attention(left, right)
 
+        if self.training:
+            return self._train_outputs(features_left, features_right, logits, size)
+        # Eval computes only what it returns, the final head, regressed in row chunks.
         if self.attention_only:
-            probability = disparity_probability(logits, self.max_disp, size)
-            outputs = [disparity_regression(probability)]
+            cost = logits
         else:
-            cost0, out1, out2 = self._aggregate(features_left, features_right, logits)
-            probability = disparity_probability(self.classif2(out2), self.max_disp, size)
-            outputs = [disparity_regression(probability)]
-            if self.training:
-                early = [predict_disparity(self.classif0(cost0), self.max_disp, size),
-                         predict_disparity(self.classif1(out1), self.max_disp, size)]
-                if not self.freeze_attention:
-                    early.insert(0, predict_disparity(logits, self.max_disp, size))
-                outputs = early + outputs
-        if return_confidence:
-            return [outputs[-1], probability_near(probability, outputs[-1], CONFIDENCE_RADIUS)]
+            cost = self.classif2(self._aggregate(features_left, features_right, logits)[2])
+        radius = CONFIDENCE_RADIUS if return_confidence else None
+        disparity, confidence = upsampled_regression(cost, self.max_disp, size, radius)
+        return [disparity, confidence] if return_confidence else [disparity]
+
+    def _train_outputs(
+        self, features_left: torch.Tensor, features_right: torch.Tensor, logits: torch.Tensor,
+        size: tuple[int, int],
+    ) -> list[torch.Tensor]:
+        if self.attention_only:
+            return [predict_disparity(logits, self.max_disp, size)]
+        cost0, out1, out2 = self._aggregate(features_left, features_right, logits)
+        heads = [(self.classif0, cost0), (self.classif1, out1), (self.classif2, out2)]
+        outputs = [predict_disparity(head(volume), self.max_disp, size) for head, volume in heads]
+        if not self.freeze_attention:
+            outputs.insert(0, predict_disparity(logits, self.max_disp, size))
         return outputs
 
 

@@ -15,12 +15,16 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..precision import full_precision
+from .volumes import shifted_right_view
+
 __all__ = [
     "MAPM_LEVELS",
     "patch_conv",
     "multi_level_patch_volume",
     "attention_logits",
     "attention_filtered_volume",
+    "attention_concat_volume",
 ]
 
 # (groups, dilation) of the three MAPM levels over the 40 correlation groups (released ACVNet).
@@ -59,3 +63,27 @@ def attention_filtered_volume(logits: torch.Tensor, concat_volume: torch.Tensor)
     """Attention filtering (paper Eq. 3): softmax of ``[B,1,D,H,W]`` logits over D, broadcast over the
     ``[B,2C,D,H,W]`` concatenation volume's channels."""
     return F.softmax(logits, dim=2) * concat_volume
+
+
+@full_precision
+def _attention_weights(logits: torch.Tensor) -> torch.Tensor:
+    return F.softmax(logits, dim=2)
+
+
+def attention_concat_volume(
+    logits: torch.Tensor, left: torch.Tensor, right: torch.Tensor, num_disp: int
+) -> torch.Tensor:
+    """``attention_filtered_volume(logits, concat_volume(left, right, num_disp))`` without
+    materialising the unfiltered concatenation volume: each half is weighted as it is written.
+
+    ``logits`` ``[B,1,D,H,W]``, features ``[B,C,H,W]`` → ``[B,2C,D,H,W]``. The softmax runs in
+    float32; the product is in the features' dtype (bf16 under autocast).
+    """
+    attention = _attention_weights(logits).to(left.dtype)
+    halves = (left.unsqueeze(2), shifted_right_view(right, num_disp).permute(0, 1, 4, 2, 3))
+    if torch.is_grad_enabled():  # out= is not differentiable
+        return torch.cat([attention * half for half in halves], dim=1)
+    out = left.new_empty(left.shape[0], 2 * left.shape[1], *attention.shape[2:])
+    for half, target in zip(halves, out.chunk(2, dim=1)):
+        torch.mul(attention, half, out=target)
+    return out

@@ -1,11 +1,18 @@
 """From a cost volume to disparity: the 3D classification head, trilinear up-sampling to full
-resolution, softmax over disparities and soft-argmin regression (plus a confidence measure)."""
+resolution, softmax over disparities and soft-argmin regression (plus a confidence measure).
+
+Inference uses :func:`upsampled_regression`, which never holds the full-resolution ``[D,H,W]``
+volume: trilinear interpolation is separable, so the low-resolution costs are interpolated along W
+once, then along H and D one chunk of output rows at a time, each chunk softmaxed and regressed.
+Per output element the arithmetic is ``F.interpolate``'s (W, then H, then D linear blends).
+"""
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..precision import full_precision
 from .conv_bn import convbn_3d
 
 __all__ = [
@@ -14,7 +21,12 @@ __all__ = [
     "disparity_probability",
     "predict_disparity",
     "probability_near",
+    "linear_upsampling_taps",
+    "upsampled_regression",
 ]
+
+# Elements of one chunk's full-resolution probability volume [B, D, rows, W] (~32 MB fp32).
+_CHUNK_ELEMENTS = 8 * 1024 * 1024
 
 
 def cost_head(channels: int) -> nn.Sequential:
@@ -31,6 +43,7 @@ def disparity_regression(probability: torch.Tensor) -> torch.Tensor:
     return torch.sum(probability * values.view(1, -1, 1, 1), dim=1)
 
 
+@full_precision
 def disparity_probability(cost: torch.Tensor, max_disp: int, size: tuple[int, int]) -> torch.Tensor:
     """Trilinear up-sampling (align_corners=False) of ``[B,1,D',h,w]`` costs to ``[B, max_disp, H, W]``,
     then softmax over disparities."""
@@ -49,3 +62,55 @@ def probability_near(probability: torch.Tensor, disparity: torch.Tensor, radius:
     values = torch.arange(probability.shape[1], dtype=probability.dtype, device=probability.device)
     near = (values.view(1, -1, 1, 1) - disparity.unsqueeze(1)).abs() <= radius
     return (probability * near).sum(dim=1).clamp_(0.0, 1.0)
+
+
+def linear_upsampling_taps(
+    in_size: int, out_size: int, device: torch.device | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``F.interpolate``'s linear taps (``align_corners=False``) from ``in_size`` to ``out_size``:
+    ``out[i] = in[low[i]] * (1 - frac[i]) + in[high[i]] * frac[i]``. Returns ``(low, high, frac)``."""
+    scale = torch.tensor(in_size / out_size, dtype=torch.float32)
+    source = ((torch.arange(out_size, dtype=torch.float32) + 0.5) * scale - 0.5).clamp_(min=0)
+    low = source.long()
+    high = torch.where(low < in_size - 1, low + 1, low)
+    return low.to(device), high.to(device), (source - low).to(device)
+
+
+def _blend(x: torch.Tensor, dim: int, taps: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    low, high, frac = taps
+    shape = [1] * x.dim()
+    shape[dim] = -1
+    frac = frac.view(shape)
+    return x.index_select(dim, low) * (1 - frac) + x.index_select(dim, high) * frac
+
+
+@full_precision
+def upsampled_regression(
+    cost: torch.Tensor, max_disp: int, size: tuple[int, int], confidence_radius: float | None = None
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``predict_disparity`` (and ``probability_near`` of its distribution) in row chunks.
+
+    ``cost`` ``[B,1,D',h,w]`` → disparity ``[B,H,W]`` and, with ``confidence_radius``, the confidence
+    ``[B,H,W]``; equal to the full-volume computation to float rounding, with memory bounded by
+    ``_CHUNK_ELEMENTS`` instead of ``B * max_disp * H * W``.
+    """
+    cost = cost.squeeze(1)
+    batch, depth, height, width = cost.shape
+    out_h, out_w = size
+    device = cost.device
+    depth_taps = linear_upsampling_taps(depth, max_disp, device)
+    row_taps = linear_upsampling_taps(height, out_h, device)
+    along_w = _blend(cost, 3, linear_upsampling_taps(width, out_w, device))
+    # One chunk while exporting: the graph must not depend on a Python loop over a symbolic size.
+    rows = out_h if torch.compiler.is_exporting() else max(1, _CHUNK_ELEMENTS // (batch * max_disp * out_w))
+    disparities, confidences = [], []
+    for start in range(0, out_h, rows):
+        chunk_taps = tuple(t[start:start + rows] for t in row_taps)
+        volume = _blend(_blend(along_w, 2, chunk_taps), 1, depth_taps)
+        probability = F.softmax(volume, dim=1)
+        disparity = disparity_regression(probability)
+        disparities.append(disparity)
+        if confidence_radius is not None:
+            confidences.append(probability_near(probability, disparity, confidence_radius))
+    disparity = torch.cat(disparities, dim=1)
+    return disparity, torch.cat(confidences, dim=1) if confidence_radius is not None else None

@@ -1,0 +1,128 @@
+"""Numerical precision of inference: the exact fp32 path and the fast reduced-precision paths.
+
+``fp32`` (default) reproduces the released numbers. ``bf16`` runs convolutions, linear layers and
+attention under ``torch.autocast`` in bfloat16 with 3D volumes in ``channels_last_3d`` (oneDNN's fast
+layout on CPUs with AMX / AVX-512-BF16, and on CUDA); ``fp16`` is the CUDA-only variant.
+Precision-sensitive steps (softmax over disparities, soft-argmin / top-k regression, F2I selection,
+propagation weights) are marked with :func:`full_precision` and always run in float32.
+Where the hardware lacks fast bf16 the request falls back to fp32 with a one-line warning.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import warnings
+from pathlib import Path
+from typing import Any, Callable, TypeVar
+
+import torch
+from torch import nn
+
+__all__ = [
+    "PRECISIONS",
+    "cpu_supports_bf16",
+    "resolve_precision",
+    "autocast",
+    "prepare_model",
+    "full_precision",
+]
+
+PRECISIONS: dict[str, torch.dtype | None] = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+_CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+_VOLUME_CONVS = (nn.Conv3d, nn.ConvTranspose3d)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _cpuinfo_flags(path: str = "/proc/cpuinfo") -> set[str]:
+    try:
+        text = Path(path).read_text()
+    except OSError:
+        return set()
+    flags = next((line for line in text.splitlines() if line.startswith("flags")), "")
+    return set(flags.partition(":")[2].split())
+
+
+def cpu_supports_bf16() -> bool:
+    """Whether this CPU computes bfloat16 natively (AMX-BF16 or AVX-512-BF16)."""
+    probes = (getattr(torch.cpu, "_is_amx_tile_supported", None),
+              getattr(torch.cpu, "_is_avx512_bf16_supported", None))
+    if any(probe is not None and probe() for probe in probes):
+        return True
+    return bool(_cpuinfo_flags() & set(_CPU_BF16_FLAGS))
+
+
+def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str:
+    """The precision that will actually run on ``device`` for the requested one.
+
+    Unknown names raise ``ValueError``; a reduced precision the device cannot run fast (bf16 on a
+    CPU without AMX/AVX-512-BF16, fp16 on a CPU) falls back to ``"fp32"`` with a warning.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    kind = torch.device(device).type
+    if precision == "fp32" or kind == "cuda":
+        return precision
+    if kind == "cpu" and precision == "bf16" and cpu_supports_bf16():
+        return precision
+    warnings.warn(
+        f"precision {precision} has no fast path on this {kind} (needs CUDA, or a CPU with AMX / "
+        f"AVX-512-BF16 for bf16): running fp32", RuntimeWarning, stacklevel=2,
+    )
+    return "fp32"
+
+
+def autocast(precision: str, device: torch.device | str = "cpu") -> contextlib.AbstractContextManager:
+    """The autocast context of an already resolved ``precision`` (a no-op for fp32)."""
+    dtype = PRECISIONS[precision]
+    if dtype is None:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=dtype)
+
+
+def _channels_last_input(module: nn.Module, inputs: tuple) -> tuple:
+    return tuple(x.contiguous(memory_format=torch.channels_last_3d) if torch.is_tensor(x) and x.dim() == 5
+                 else x for x in inputs)
+
+
+def prepare_model(model: nn.Module, precision: str) -> nn.Module:
+    """Put ``model`` in the layout of ``precision`` (in place; returns it).
+
+    For reduced precisions every 3D (transposed) convolution gets ``channels_last_3d`` weights and
+    inputs (oneDNN's blocked bf16 kernels are several times faster in that layout); fp32 is untouched.
+    """
+    if PRECISIONS[precision] is None:
+        return model
+    for module in model.modules():
+        if isinstance(module, _VOLUME_CONVS):
+            module.to(memory_format=torch.channels_last_3d)
+            module.register_forward_pre_hook(_channels_last_input)
+    return model
+
+
+def _as_float32(value: Any) -> Any:
+    if torch.is_tensor(value) and value.is_floating_point() and value.dtype != torch.float32:
+        return value.float()
+    return value
+
+
+def full_precision(function: F) -> F:
+    """Decorator: run ``function`` in float32 even under autocast (floating tensor arguments are cast).
+
+    Used for the precision-sensitive steps: softmax over disparities, regression, top-k selection.
+    Outside autocast it calls ``function`` unchanged.
+    """
+
+    @functools.wraps(function)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        devices = [kind for kind in ("cpu", "cuda") if torch.is_autocast_enabled(kind)]
+        if not devices:
+            return function(*args, **kwargs)
+        args = tuple(_as_float32(a) for a in args)
+        kwargs = {k: _as_float32(v) for k, v in kwargs.items()}
+        with contextlib.ExitStack() as stack:
+            for kind in devices:
+                stack.enter_context(torch.autocast(device_type=kind, enabled=False))
+            return function(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
