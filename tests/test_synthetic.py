@@ -212,9 +212,13 @@ def test_make_texture_and_photos():
         assert photo.ndim == 3 and photo.shape[2] == 3 and photo.max() <= 1
 
 
-def test_scene_rejects_an_unknown_view():
+def test_scene_rejects_an_unknown_view_and_a_missing_background():
     with pytest.raises(ValueError, match="view"):
         _integer_scene().sample("middle", np.zeros(1), np.zeros(1))
+    disc = Layer(Ellipse((5.0, 5.0), (2.0, 2.0), 0.0), (0.0, 0.0, 3.0), _flat_texture(0.5))
+    for layers in ((), (disc,)):
+        with pytest.raises(ValueError, match="background"):
+            StereoScene(layers, 8, 8)
 
 
 def test_dataset_items_are_deterministic_tensors():

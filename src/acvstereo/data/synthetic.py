@@ -293,11 +293,16 @@ class Layer:
 
 @dataclass(frozen=True)
 class StereoScene:
-    """Layers (background first) seen by a rectified pair of ``height``×``width`` views."""
+    """Layers seen by a rectified pair of ``height``×``width`` views; the first layer is the
+    background and covers the whole plane (so every point sees some surface)."""
 
     layers: tuple[Layer, ...]
     height: int
     width: int
+
+    def __post_init__(self) -> None:
+        if not self.layers or self.layers[0].shape.bbox() is not None:
+            raise ValueError("a scene's first layer must be a background covering everything (Everywhere)")
 
     def visible_surface(self, view: str, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What ``view`` sees at points ``(x, y)`` (any real coordinates, flattened): disparity,
@@ -305,10 +310,11 @@ class StereoScene:
         if view not in VIEWS:
             raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
         x, y = np.ravel(np.asarray(x, np.float64)), np.ravel(np.asarray(y, np.float64))
-        best_disparity = np.full(x.size, -np.inf)
-        best_layer = np.full(x.size, -1, np.int64)
-        surface_x = np.zeros(x.size)
-        for index, layer in enumerate(self.layers):
+        background = self.layers[0]
+        surface_x = background.surface_x(view, x, y)
+        best_disparity = background.disparity(surface_x, y)
+        best_layer = np.zeros(x.size, np.int64)
+        for index, layer in enumerate(self.layers[1:], start=1):
             points = layer.candidates(view, x, y)
             xs = layer.surface_x(view, x[points], y[points])
             disparity = layer.disparity(xs, y[points])
@@ -330,9 +336,8 @@ class StereoScene:
         return color, disparity, layer_index
 
     def pixel_grid(self) -> tuple[np.ndarray, np.ndarray]:
-        """x and y of every pixel centre, each ``[H, W]``."""
-        ys, xs = np.mgrid[0:self.height, 0:self.width]
-        return xs.astype(np.float64), ys.astype(np.float64)
+        """x and y of every pixel centre, each ``[H, W]`` float64 (read-only views)."""
+        return _pixel_grid(self.height, self.width)
 
     def render(self, view: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Image ``[H, W, 3]`` float32, disparity ``[H, W]`` and layer index ``[H, W]`` of ``view``."""
@@ -351,6 +356,13 @@ class StereoScene:
         x_right = xs - disparity
         _, right_layer, _ = self.visible_surface("right", x_right, ys)
         return (x_right < 0) | (right_layer.reshape(layer.shape) != layer)
+
+
+@lru_cache(maxsize=8)
+def _pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    xs = np.broadcast_to(np.arange(width, dtype=np.float64), (height, width))
+    ys = np.broadcast_to(np.arange(height, dtype=np.float64)[:, None], (height, width))
+    return xs, ys
 
 
 def _plane_within(rng: np.random.Generator, box: tuple[float, float, float, float],
