@@ -15,6 +15,7 @@ reference's per-image means (images with < 10 % valid pixels skipped) and the pi
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -245,7 +246,7 @@ def evaluate(
     """
     protocol = _protocol(benchmark)
     if min_size is not None:
-        protocol = Protocol(**{**protocol.__dict__, "min_size": tuple(min_size)})
+        protocol = dataclasses.replace(protocol, min_size=tuple(min_size))
     dataset = _build_dataset(protocol, root, split, dict(dataset_kwargs or {}))
     indices = range(len(dataset) if limit is None else min(limit, len(dataset)))
     names = [dataset.samples[i].name for i in indices]
