@@ -1,0 +1,37 @@
+# The recipe of the weights bundled in acvstereo/weights/fast_acvnet.safetensors.
+# Fast-ACVNet trained ONLY on the built-in synthetic generator (no real images, no download), on a
+# 2-core CPU with bf16 autocast (AMX). Reference schedule shape: attention-only stage, then complete.
+# Reproduce:  scripts/train_bundled_weights.sh   (resumable: run it again to continue)
+model: fast_acvnet
+max_disp: 192
+batch_size: 8
+seed: 2026
+device: cpu
+amp: bf16
+grad_clip: 10.0
+num_workers: 1
+train_data:
+  - name: synthetic
+    crop: [128, 256]
+    photometric: true
+    occlusion_p: 0.3
+    options: {n: 1000000, size: [160, 288], max_disp: 96, seed: 0, n_objects: [6, 16], n_thin: [1, 4]}
+val_data:
+  name: synthetic
+  options: {n: 24, size: [160, 288], max_disp: 96, seed: 999}
+steps_per_epoch: 50
+stages:
+  - name: attention
+    epochs: 3
+    lr: 0.001
+    attention_only: true
+    loss_weights: [1.0, 0.3]
+  - name: full
+    epochs: 17
+    lr: 0.001
+    lr_milestones: [11, 14, 16]
+    loss_weights: [1.0, 0.3, 0.5, 0.3]
+val_every_epochs: 1
+save_every_steps: 25
+log_every_steps: 10
+out_dir: runs/bundled_fast_acvnet

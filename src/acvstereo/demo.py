@@ -1,0 +1,151 @@
+"""The out-of-the-box demo: bundled weights vs OpenCV StereoSGBM on a real stereo pair with ground truth.
+
+The pair is Middlebury 2014 "Motorcycle" as scikit-image ships it (``skimage.data.stereo_motorcycle``,
+down-sampled ×4 to 741×500, disparities 7–60 px). It is never used for training or tuning: the bundled
+weights were trained on our synthetic generator only. Both methods are scored over every pixel with
+finite ground truth; SGBM's invalid pixels are filled from the left, as sparse methods are when scored
+as dense ones.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import metrics
+from .errors import InputError
+from .io import write_pfm, write_png_rgb
+from .predict import StereoMatcher
+from .visualize import colorize, colorize_confidence, error_map, side_by_side
+
+__all__ = ["DemoScores", "load_motorcycle", "sgbm_disparity", "fill_from_left", "score", "run_demo"]
+
+OUTPUT_FILES = ("disparity.pfm", "disparity.png", "confidence.png", "error.png", "sgbm.png", "figure.png")
+_MARKER = ".acvstereo-demo"
+
+
+@dataclass
+class DemoScores:
+    """EPE (px) and bad-2 (% of pixels with error > 2 px) of one method, and its run time."""
+
+    epe: float
+    bad2: float
+    seconds: float
+
+
+def load_motorcycle(scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Left, right (uint8 H×W×3) and ground-truth disparity (float32, NaN where unknown), resized by ``scale``."""
+    from skimage import data
+
+    left, right, disparity = data.stereo_motorcycle()
+    disparity = np.where(np.isfinite(disparity), disparity, np.nan).astype(np.float32)
+    if scale != 1.0:
+        if not 0.05 <= scale <= 1.0:
+            raise InputError(f"demo scale must be in [0.05, 1], got {scale}")
+        size = (round(left.shape[1] * scale), round(left.shape[0] * scale))
+        left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
+        right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+        disparity = cv2.resize(disparity, size, interpolation=cv2.INTER_NEAREST) * np.float32(scale)
+    return left, right, disparity
+
+
+def fill_from_left(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
+    """Replace invalid pixels by the nearest valid value to their left (row-wise; 0 where none)."""
+    columns = np.where(invalid, 0, np.arange(disparity.shape[1])[None, :])
+    nearest = np.maximum.accumulate(columns, axis=1)
+    filled = np.take_along_axis(disparity, nearest, axis=1)
+    leading = invalid & (np.cumsum(~invalid, axis=1) == 0)
+    return np.where(leading, 0.0, filled).astype(np.float32)
+
+
+def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disp: int = 64, block: int = 5) -> np.ndarray:
+    """OpenCV semi-global block matching (3-way), holes filled from the left; float32 px."""
+    num_disp = max(16, -(-int(max_disp) // 16) * 16)
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=num_disp, blockSize=block,
+        P1=8 * 3 * block * block, P2=32 * 3 * block * block, disp12MaxDiff=1,
+        uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+    raw = matcher.compute(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(right, cv2.COLOR_RGB2GRAY))
+    disparity = raw.astype(np.float32) / 16.0
+    return fill_from_left(disparity, raw < 0)
+
+
+def score(disparity: np.ndarray, ground_truth: np.ndarray, seconds: float) -> DemoScores:
+    """EPE and bad-2 over all pixels with finite, positive ground truth."""
+    valid = np.isfinite(ground_truth) & (ground_truth > 0)
+    gt = np.nan_to_num(ground_truth)
+    return DemoScores(
+        epe=metrics.epe(disparity, gt, mask=valid, max_disp=np.inf),
+        bad2=metrics.bad_x(disparity, gt, 2.0, mask=valid, max_disp=np.inf),
+        seconds=seconds,
+    )
+
+
+def _prepare_output(out_dir: Path, overwrite: bool) -> None:
+    """Refuse to replace files in a folder the demo did not make, unless ``overwrite``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    existing = [name for name in OUTPUT_FILES if (out_dir / name).exists()]
+    if existing and not overwrite and not (out_dir / _MARKER).exists():
+        raise InputError(f"{out_dir} already has {', '.join(existing)}; pass --overwrite to replace them")
+    (out_dir / _MARKER).touch()
+
+
+def run_demo(
+    out_dir: str | Path = "demo_out",
+    model: str = "fast_acvnet_plus",
+    checkpoint: str | None = None,
+    scale: float = 1.0,
+    precision: str = "fp32",
+    overwrite: bool = False,
+) -> dict[str, dict[str, float]]:
+    """Run the demo, write its pictures and maps to ``out_dir`` and return the score table."""
+    out_dir = Path(out_dir)
+    _prepare_output(out_dir, overwrite)
+    left, right, ground_truth = load_motorcycle(scale)
+    matcher = StereoMatcher(model, checkpoint=checkpoint, precision=precision)
+    start = time.perf_counter()
+    prediction = matcher.predict(left, right)
+    ours = score(prediction.disparity, ground_truth, time.perf_counter() - start)
+    start = time.perf_counter()
+    sgbm = sgbm_disparity(left, right, max_disp=64 * scale)
+    classic = score(sgbm, ground_truth, time.perf_counter() - start)
+    _write_outputs(out_dir, left, prediction.disparity, prediction.confidence, sgbm, ground_truth)
+    return {"ours": asdict(ours), "sgbm": asdict(classic)}
+
+
+def _write_outputs(out_dir: Path, left, disparity, confidence, sgbm, ground_truth) -> None:
+    valid = np.isfinite(ground_truth)
+    vmin, vmax = float(np.nanmin(ground_truth)), float(np.nanmax(ground_truth))
+    write_pfm(out_dir / "disparity.pfm", disparity)
+    ours_rgb = colorize(disparity, vmin, vmax)
+    sgbm_rgb = colorize(sgbm, vmin, vmax)
+    gt_rgb = colorize(np.nan_to_num(ground_truth), vmin, vmax)
+    write_png_rgb(out_dir / "disparity.png", ours_rgb)
+    write_png_rgb(out_dir / "sgbm.png", sgbm_rgb)
+    write_png_rgb(out_dir / "confidence.png", colorize_confidence(confidence))
+    write_png_rgb(out_dir / "error.png", error_map(disparity, np.nan_to_num(ground_truth), valid))
+    figure = side_by_side(
+        [left, ours_rgb, sgbm_rgb, gt_rgb],
+        ["left image", "acvstereo (bundled weights)", "OpenCV StereoSGBM", "ground truth"],
+        columns=2, panel_width_in=5.0,
+    )
+    write_png_rgb(out_dir / "figure.png", figure)
+
+
+def format_table(table: dict[str, dict[str, float]]) -> str:
+    """The demo's score table as aligned text."""
+    lines = [f"{'method':<28}{'EPE (px)':>10}{'bad-2 (%)':>11}{'time (s)':>10}"]
+    names = {"ours": "acvstereo (bundled weights)", "sgbm": "OpenCV StereoSGBM"}
+    for key, row in table.items():
+        lines.append(f"{names[key]:<28}{row['epe']:>10.2f}{row['bad2']:>11.2f}{row['seconds']:>10.2f}")
+    return "\n".join(lines)
+
+
+def json_report(table: dict[str, dict[str, float]]) -> str:
+    """``--json`` layout: our ``epe``, ``bad2`` (%), ``seconds`` at the top level, the same under ``sgbm``."""
+    return json.dumps({**table["ours"], "sgbm": table["sgbm"]}, indent=2)
