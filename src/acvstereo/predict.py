@@ -9,7 +9,6 @@ adds no false matches, and rows/columns added at the top/right are cropped off t
 """
 from __future__ import annotations
 
-import contextlib
 import os
 from dataclasses import dataclass
 from importlib import resources
@@ -23,6 +22,7 @@ import torch.nn.functional as F
 from .checkpoint import CheckpointError
 from .errors import AcvStereoError, InputError
 from .geometry import disparity_to_depth, intrinsics_matrix, point_cloud
+from .precision import PRECISIONS, autocast, prepare_model, resolve_precision
 from .registry import create_model, model_entry
 from .visualize import colorize
 
@@ -32,7 +32,7 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 # Below this the 1/4-resolution cost volume has fewer than 4 pixels a side: nothing left to match.
 MIN_SIDE = 16
-PRECISIONS = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
+BACKENDS = ("torch", "onnxruntime")
 
 
 def bundled_checkpoint(model: str) -> Path:
@@ -182,16 +182,33 @@ class StereoMatcher:
         device: str | torch.device = "cpu",
         max_disp: int = 192,
         precision: str = "fp32",
+        backend: str = "torch",
+        onnx_path: str | os.PathLike | None = None,
     ):
-        model_entry(model)  # an unknown name fails before any file is read
+        """``precision``: ``fp32`` (exact, default), ``bf16`` (fast: autocast + channels-last-3d on
+        CPUs with AMX/AVX-512-BF16 and on CUDA; fp32 with a warning elsewhere) or ``fp16`` (CUDA).
+        ``backend="onnxruntime"`` runs the graph at ``onnx_path`` (``acvstereo export onnx``) on CPU
+        instead of the PyTorch model; the checkpoint is then not read."""
+        entry = model_entry(model)  # an unknown name fails before any file is read
         if precision not in PRECISIONS:
             raise InputError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        if backend not in BACKENDS:
+            raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.device = _resolve_device(device)
-        self.precision = precision
-        network = create_model(model, max_disp=max_disp, checkpoint=_resolve_checkpoint(model, checkpoint))
-        self.model = network.eval().to(self.device)
         self.model_name = model
-        self.input_multiple = int(network.input_multiple)
+        self.input_multiple = int(entry.input_multiple)
+        self.backend = backend
+        if backend == "onnxruntime":
+            if onnx_path is None:
+                raise InputError("backend 'onnxruntime' needs onnx_path (make one with `acvstereo export onnx`)")
+            from .export import onnx_session
+
+            self.device, self.precision, self.model = torch.device("cpu"), "fp32", None
+            self._session = onnx_session(onnx_path)
+        else:
+            self.precision = resolve_precision(precision, self.device)
+            network = create_model(model, max_disp=max_disp, checkpoint=_resolve_checkpoint(model, checkpoint))
+            self.model = prepare_model(network.eval().to(self.device), self.precision)
         self._mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
         self._std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
 
@@ -221,11 +238,14 @@ class StereoMatcher:
                     results[index] = Prediction(disparity[row], confidence[row], pairs[index][0])
         return results if batch else results[0]
 
-    def _autocast(self):
-        dtype = PRECISIONS[self.precision]
-        if dtype is None:
-            return contextlib.nullcontext()
-        return torch.autocast(device_type=self.device.type, dtype=dtype)
+    def _forward(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.model is None:
+            from .export import run_onnx
+
+            return run_onnx(self._session, left, right)
+        with autocast(self.precision, self.device):
+            disparity, confidence = self.model(left, right, return_confidence=True)
+        return disparity, confidence
 
     def _prepare(self, images: Sequence[np.ndarray], scaled: tuple[int, int]) -> torch.Tensor:
         """Stack, resize, normalise and pad (zeros, top/right) a batch of float RGB images."""
@@ -244,8 +264,7 @@ class StereoMatcher:
         left = self._prepare([l for l, _ in pairs], scaled)
         right = self._prepare([r for _, r in pairs], scaled)
         try:
-            with self._autocast():
-                disparity, confidence = self.model(left, right, return_confidence=True)
+            disparity, confidence = self._forward(left, right)
         except torch.OutOfMemoryError:
             raise InputError(
                 f"out of memory matching {scaled[1]}x{scaled[0]} px on {self.device}: "

@@ -28,7 +28,7 @@ def padding_attention_mask(
     ``[-0:]`` slice selects *everything*, the mask becomes all ones and cancels itself. So the mask
     only acts when both pads are > 0; otherwise padded tokens attend like real ones.
     """
-    if pad_bottom == 0 or pad_right == 0:
+    if not torch.compiler.is_exporting() and (pad_bottom == 0 or pad_right == 0):
         return None
     block_d, block_h, block_w = block
     padded = torch.zeros(height, width, dtype=torch.bool, device=device)
@@ -40,7 +40,10 @@ def padding_attention_mask(
     tokens = tokens.repeat(num_depth_windows, 1)  # windows ordered (d, h, w)
     mixed = tokens[:, :, None] != tokens[:, None, :]
     mask = torch.zeros(mixed.shape, device=device).masked_fill_(mixed, _MASKED_LOGIT)
-    return mask.unsqueeze(1)
+    # The quirk as arithmetic (1 when both pads > 0, else 0): an exported graph with symbolic sizes
+    # cannot branch on them.
+    effective = torch.sym_min(pad_bottom, 1) * torch.sym_min(pad_right, 1)
+    return (mask * effective).unsqueeze(1)
 
 
 class WindowAttention3d(nn.Module):

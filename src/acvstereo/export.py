@@ -1,0 +1,160 @@
+"""Export to ONNX (and a ``torch.export`` probe), and running exported graphs with onnxruntime.
+
+The exported graph is the eval model with confidence: inputs ``left``/``right`` (ImageNet-normalised
+``[B,3,H,W]`` float32), outputs ``disparity`` and ``confidence`` (``[B,H,W]``). It is traced with
+the ``torch.export``-based ONNX exporter (opset 18: ``GridSample``, ``TopK`` for sort,
+``GatherElements``); the TorchScript exporter cannot export ``Tensor.unfold`` over a padded input,
+which the cost volumes use. With ``dynamic=True`` batch, height and width are symbolic (height and
+width must stay multiples of the model's ``input_multiple``).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = [
+    "OPSET",
+    "INPUT_NAMES",
+    "OUTPUT_NAMES",
+    "example_pair",
+    "export_onnx",
+    "onnx_session",
+    "run_onnx",
+    "onnx_parity",
+    "probe_torch_export",
+]
+
+OPSET = 18
+INPUT_NAMES = ("left", "right")
+OUTPUT_NAMES = ("disparity", "confidence")
+# Fraction of pixels within 1e-3 px needed for a parity check to pass (the fixture pass rule).
+PARITY_TOLERANCE_PX = 1e-3
+PARITY_MIN_FRACTION = 0.99
+
+
+class _EvalGraph(nn.Module):
+    """The model as exported: ``(left, right) -> (disparity, confidence)``."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        disparity, confidence = self.model(left, right, return_confidence=True)
+        return disparity, confidence
+
+
+def example_pair(
+    model: nn.Module, height: int, width: int, batch: int = 1
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A seeded random ``[batch,3,H,W]`` pair; ``ValueError`` unless the size suits the model."""
+    multiple = int(getattr(model, "input_multiple", 1))
+    if height <= 0 or width <= 0 or height % multiple or width % multiple:
+        raise ValueError(f"export size {height}x{width} must be positive multiples of {multiple}")
+    generator = torch.Generator().manual_seed(0)
+    return tuple(torch.randn(batch, 3, height, width, generator=generator) for _ in INPUT_NAMES)
+
+
+def _dynamic_shapes(model: nn.Module) -> dict[str, dict[int, object]]:
+    multiple = int(getattr(model, "input_multiple", 1))
+    batch = torch.export.Dim("batch", min=1, max=64)
+    rows, cols = torch.export.Dim("rows", min=1, max=256), torch.export.Dim("cols", min=1, max=256)
+    axes = {0: batch, 2: multiple * rows, 3: multiple * cols}
+    return {name: axes for name in INPUT_NAMES}
+
+
+@contextlib.contextmanager
+def _quiet():
+    """The exporter prints progress lines and deprecation warnings; keep the CLI output readable."""
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        yield
+
+
+def export_onnx(
+    model: nn.Module,
+    path: str | os.PathLike,
+    *,
+    height: int = 384,
+    width: int = 1248,
+    dynamic: bool = False,
+    overwrite: bool = False,
+) -> Path:
+    """Export ``model`` (put in eval mode) to the ONNX file ``path``; returns the path.
+
+    ``height``/``width`` are the traced (static) input size; with ``dynamic`` they are only the
+    example and the graph accepts any batch and multiple-of-``input_multiple`` size. An existing
+    file is kept unless ``overwrite``; the file is written atomically.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass --overwrite (overwrite=True) to replace it")
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"output folder {path.parent} does not exist")
+    model = model.eval()
+    # A dynamic batch needs an example batch > 1 (the exporter specialises sizes 0 and 1).
+    inputs = example_pair(model, height, width, batch=2 if dynamic else 1)
+    graph = _EvalGraph(model)
+    shapes = _dynamic_shapes(model) if dynamic else None
+    descriptor, temporary = tempfile.mkstemp(suffix=".onnx", dir=path.parent)
+    os.close(descriptor)
+    try:
+        with _quiet(), torch.no_grad():
+            program = torch.onnx.export(
+                graph, inputs, dynamo=True, opset_version=OPSET, input_names=list(INPUT_NAMES),
+                output_names=list(OUTPUT_NAMES), dynamic_shapes=shapes, verbose=False,
+            )
+            program.save(temporary)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+    return path
+
+
+def onnx_session(path: str | os.PathLike, threads: int | None = None):
+    """An onnxruntime CPU ``InferenceSession`` for ``path`` (``threads`` intra-op threads)."""
+    import onnxruntime as ort
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"ONNX file not found: {path}")
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = int(threads)
+        options.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def run_onnx(session, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run an exported graph: ImageNet-normalised ``[B,3,H,W]`` pair → ``(disparity, confidence)``."""
+    feeds = {name: np.ascontiguousarray(t.detach().cpu().float().numpy()) for name, t in zip(INPUT_NAMES, (left, right))}
+    disparity, confidence = session.run(list(OUTPUT_NAMES), feeds)
+    return torch.from_numpy(disparity), torch.from_numpy(confidence)
+
+
+def onnx_parity(model: nn.Module, session, left: torch.Tensor, right: torch.Tensor) -> float:
+    """Fraction of disparity pixels where the graph is within 1e-3 px of the eager eval ``model``."""
+    with torch.inference_mode():
+        reference = model.eval()(left, right)[0]
+    ours, _ = run_onnx(session, left, right)
+    return ((ours - reference).abs() <= PARITY_TOLERANCE_PX).float().mean().item()
+
+
+def probe_torch_export(model: nn.Module, height: int, width: int) -> tuple[bool, str]:
+    """Whether ``torch.export.export`` captures the eval model at ``height x width``: ``(ok, message)``."""
+    inputs = example_pair(model.eval(), height, width)
+    try:
+        with _quiet(), torch.no_grad():
+            program = torch.export.export(_EvalGraph(model), inputs, strict=False)
+    except Exception as exc:  # report any capture failure, whatever its type
+        return False, f"torch.export failed: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+    nodes = sum(1 for node in program.graph.nodes if node.op == "call_function")
+    return True, f"torch.export works: {nodes} ops captured"
