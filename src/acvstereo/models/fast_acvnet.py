@@ -45,8 +45,19 @@ class _FastACVFamily(nn.Module, ABC):
     input_multiple = 32
     pyramid_channels: tuple[int, ...] = ()  # channels of _ViewFeatures.pyramid, per subclass
 
-    def __init__(self, max_disp: int, attention_only: bool, k: int, pretrained_backbone: bool) -> None:
+    def __init__(
+        self, *, max_disp: int = 192, attention_only: bool = False, freeze_attention: bool = False,
+        k: int = 24, pretrained_backbone: bool = False,
+    ) -> None:
+        """``k``: F2I hypotheses kept per pixel; ``pretrained_backbone``: ImageNet MobileNetV2 weights
+        (downloads; only for training from scratch). ``freeze_attention`` is refused: these models
+        train attention-only, then complete."""
         super().__init__()
+        if freeze_attention:
+            raise ValueError(
+                f"{type(self).__name__} has no frozen-attention stage (it trains attention-only, then "
+                f"complete); use attention_only=True for stage 1"
+            )
         # Both attention hourglasses halve D/4 three times (Fast from D/8 twice); the cost hourglass
         # halves K twice.
         if max_disp % 32 or not 4 <= k <= max_disp // _SCALE or k % 4:
@@ -157,10 +168,8 @@ class FastACVNet(_FastACVFamily):
 
     pyramid_channels = (96, 96, 192, 160)
 
-    def __init__(
-        self, max_disp: int = 192, attention_only: bool = False, k: int = 24, pretrained_backbone: bool = False
-    ) -> None:
-        super().__init__(max_disp, attention_only, k, pretrained_backbone)
+    def __init__(self, **options) -> None:
+        super().__init__(**options)
         self.gamma = nn.Parameter(torch.zeros(1))
         self.beta = nn.Parameter(2 * torch.ones(1))
         self.stem_8 = stem_block(48, 48, 32, stride=2)
@@ -197,10 +206,8 @@ class FastACVNetPlus(_FastACVFamily):
 
     pyramid_channels = (96, 64, 192, 160)
 
-    def __init__(
-        self, max_disp: int = 192, attention_only: bool = False, k: int = 24, pretrained_backbone: bool = False
-    ) -> None:
-        super().__init__(max_disp, attention_only, k, pretrained_backbone)
+    def __init__(self, **options) -> None:
+        super().__init__(**options)
         self.conv = BasicConv(96, 48, kernel_size=3, padding=1, stride=1)
         self.desc = nn.Conv2d(48, 48, kernel_size=1, padding=0, stride=1)
         self.corr_stem = BasicConv(1, 8, is_3d=True, kernel_size=3, stride=1, padding=1)
@@ -217,29 +224,13 @@ class FastACVNetPlus(_FastACVFamily):
         return self.hourglass_att(volume, left.pyramid), None
 
 
-def _no_freezing(name: str, freeze_attention: bool) -> None:
-    if freeze_attention:
-        raise ValueError(
-            f"{name} has no frozen-attention stage (it trains attention-only, then complete); "
-            f"use attention_only=True for stage 1"
-        )
-
-
 @register_model("fast_acvnet", input_multiple=32)
-def fast_acvnet(
-    *, max_disp: int = 192, attention_only: bool = False, freeze_attention: bool = False, k: int = 24,
-    pretrained_backbone: bool = False,
-) -> FastACVNet:
+def fast_acvnet(**kwargs) -> FastACVNet:
     """Fast-ACVNet (1/8 correlation + VAP, F2I top-k, 3.08 M params)."""
-    _no_freezing("fast_acvnet", freeze_attention)
-    return FastACVNet(max_disp, attention_only, k, pretrained_backbone)
+    return FastACVNet(**kwargs)
 
 
 @register_model("fast_acvnet_plus", input_multiple=32)
-def fast_acvnet_plus(
-    *, max_disp: int = 192, attention_only: bool = False, freeze_attention: bool = False, k: int = 24,
-    pretrained_backbone: bool = False,
-) -> FastACVNetPlus:
+def fast_acvnet_plus(**kwargs) -> FastACVNetPlus:
     """Fast-ACVNet+ (1/4 correlation, no VAP, F2I top-k, 3.20 M params)."""
-    _no_freezing("fast_acvnet_plus", freeze_attention)
-    return FastACVNetPlus(max_disp, attention_only, k, pretrained_backbone)
+    return FastACVNetPlus(**kwargs)
