@@ -22,14 +22,14 @@ val_data:
 steps_per_epoch: 50
 stages:
   - name: attention
-    epochs: 3
+    epochs: 2
     lr: 0.001
     attention_only: true
     loss_weights: [1.0, 0.3]
   - name: full
-    epochs: 17
+    epochs: 10
     lr: 0.001
-    lr_milestones: [11, 14, 16]
+    lr_milestones: [7, 9]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
 save_every_steps: 25
