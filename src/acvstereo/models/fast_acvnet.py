@@ -4,11 +4,17 @@ Both share the pipeline of the released ``Fast_ACV.py`` / ``Fast_ACV_plus.py``: 
 features with image stems; attention logits over D/4 = 48 disparities at 1/4 resolution (model
 specific); F2I keeps the K most probable hypotheses; the compact ACV is aggregated by the guided
 hourglass; top-2 regression; superpixel up-sampling. Outputs are full-resolution pixels (times 4).
+
+The paper's Fast-ACV ablation (Tab. "fast_acv_performance") is the same class with two options:
+``attention_filter=False`` keeps the F2I hypotheses but not their weights (the cascade cost volume)
+and ``num_hourglasses`` stacks guided hourglasses; ``fast_cascade_hg{1,2,3}`` register the rows
+without the filter.
 """
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 import torch.nn.functional as F
@@ -25,11 +31,15 @@ from ..modules.vap import VolumeAttentionPropagation
 from ..modules.volumes import groupwise_correlation_volume, l2_normalize_groups
 from ..registry import register_model
 from ._checks import check_stereo_pair
+from .gwcnet import deep_supervision_weights
 
-__all__ = ["FastACVNet", "FastACVNetPlus", "fast_acvnet", "fast_acvnet_plus"]
+__all__ = ["FastACVNet", "FastACVNetPlus", "fast_acvnet", "fast_acvnet_plus", "fast_cascade"]
 
 _SCALE = 4  # the hypotheses live at 1/4 resolution
 _REGRESSION_TOP = 2  # released top-k of the final regression
+# Released loss weights of the (full-resolution, 1/4) outputs: disparity 1.0, 0.3; attention 0.5, 0.3.
+_QUARTER_WEIGHT = 0.3
+_ATTENTION_WEIGHT = 0.5
 
 
 @dataclass
@@ -40,18 +50,31 @@ class _ViewFeatures:
 
 
 class _FastACVFamily(nn.Module, ABC):
-    """What Fast-ACVNet and Fast-ACVNet+ share; subclasses build the attention logits."""
+    """What Fast-ACVNet and Fast-ACVNet+ share; subclasses build the attention logits.
+
+    ``loss_weights`` (one per training output) are the released ``[1.0, 0.3, 0.5, 0.3]``
+    (attention-only ``[1.0, 0.3]``), followed by ``(w, 0.3 w)`` for each extra hourglass head, ``w``
+    GwcNet's deep-supervision weight of that hourglass (0.7 for the one before the last, then 0.5).
+    """
 
     input_multiple = 32
     pyramid_channels: tuple[int, ...] = ()  # channels of _ViewFeatures.pyramid, per subclass
 
     def __init__(
         self, *, max_disp: int = 192, attention_only: bool = False, freeze_attention: bool = False,
-        k: int = 24, pretrained_backbone: bool = False,
+        k: int = 24, pretrained_backbone: bool = False, attention_filter: bool = True,
+        num_hourglasses: int = 1,
     ) -> None:
         """``k``: F2I hypotheses kept per pixel; ``pretrained_backbone``: ImageNet MobileNetV2 weights
         (downloads; only for training from scratch). ``freeze_attention`` is refused: these models
-        train attention-only, then complete."""
+        train attention-only, then complete.
+
+        Ablation options (the defaults are the released models, keys and numbers unchanged):
+        ``attention_filter=False`` concatenates the features at the F2I hypotheses without
+        multiplying by their probabilities; ``num_hourglasses`` > 1 puts that many - 1 guided
+        hourglasses with refine heads (``stacked_hourglasses.<i>``: deconv to 16 channels, then
+        ``conv_final``) before the released ``hourglass``, each feeding its 16-channel volume to the
+        next and, in training, its own cost to an extra output."""
         super().__init__()
         if freeze_attention:
             raise ValueError(
@@ -65,8 +88,12 @@ class _FastACVFamily(nn.Module, ABC):
                 f"max_disp must be a multiple of 32 and k a multiple of 4 between "
                 f"4 and max_disp/4; got max_disp={max_disp}, k={k}"
             )
+        if num_hourglasses < 1:
+            raise ValueError(f"num_hourglasses must be >= 1, got {num_hourglasses}")
         self.max_disp = max_disp
         self.attention_only = attention_only
+        self.attention_filter = attention_filter
+        self.loss_weights = self._loss_weights(num_hourglasses)
         self.feature = MobileNetV2Features(pretrained_backbone)
         self.feature_up = FeatureUp()
         self.stem_2 = stem_block(3, 32, 32, stride=2)
@@ -77,12 +104,24 @@ class _FastACVFamily(nn.Module, ABC):
         )
         self.concat_stem = BasicConv(32, 16, is_3d=True, kernel_size=3, stride=1, padding=1)
         self.concat_feature_att_4 = ChannelAttention(16, self.pyramid_channels[0])
+        self.stacked_hourglasses = nn.ModuleList(
+            GuidedHourglass(16, self.pyramid_channels, first_level=0, multipliers=(2, 4), refine_head=True)
+            for _ in range(num_hourglasses - 1)
+        )
         self.hourglass = GuidedHourglass(
             16, self.pyramid_channels, first_level=0, multipliers=(2, 4), refine_head=False
         )
         self.spx_4 = stem_block(96, 24, 24, stride=1)
         self.spx_2 = Conv2x(24, 32)
         self.spx = nn.Sequential(nn.ConvTranspose2d(64, 9, kernel_size=4, stride=2, padding=1))
+
+    def _loss_weights(self, num_hourglasses: int) -> tuple[float, ...]:
+        final = (1.0, _QUARTER_WEIGHT)
+        if self.attention_only:
+            return final
+        extra = deep_supervision_weights(num_hourglasses)[:-1]
+        return (*final, _ATTENTION_WEIGHT, _QUARTER_WEIGHT,
+                *(w for weight in extra for w in (weight, round(_QUARTER_WEIGHT * weight, 6))))
 
     def _view_features(self, image: torch.Tensor) -> _ViewFeatures:
         pyramid = self.feature_up(self.feature(image))
@@ -97,17 +136,31 @@ class _FastACVFamily(nn.Module, ABC):
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Attention logits ``[B, 1, D/4, H/4, W/4]`` and an optional ``[B, 1, H/4, W/4]`` confidence."""
 
-    def _aggregated_cost(self, left: _ViewFeatures, right: _ViewFeatures, hyp: Hypotheses) -> torch.Tensor:
-        """The compact ACV over the hypotheses, aggregated: ``[B, K, H/4, W/4]`` costs."""
+    def _aggregated_costs(self, left: _ViewFeatures, right: _ViewFeatures, hyp: Hypotheses) -> list[torch.Tensor]:
+        """The compact ACV over the hypotheses, aggregated: ``[B, K, H/4, W/4]`` costs of the final
+        hourglass, then (training only) of each stacked hourglass in order."""
         volume = compact_concat_volume(
             self.concat_feature(left.pyramid[0]), self.concat_feature(right.pyramid[0]),
-            hyp.disparities, hyp.probabilities,
+            hyp.disparities, hyp.probabilities if self.attention_filter else None,
         )
         volume = self.concat_feature_att_4(self.concat_stem(volume), left.pyramid[0])
-        return self.hourglass(volume, left.pyramid).squeeze(1)
+        intermediate = []
+        for hourglass in self.stacked_hourglasses:
+            volume = hourglass.upsampled_volume(volume, left.pyramid)
+            if self.training:
+                intermediate.append(hourglass.cost(volume).squeeze(1))
+        return [self.hourglass(volume, left.pyramid).squeeze(1), *intermediate]
 
     def _superpixel_weights(self, left: _ViewFeatures) -> torch.Tensor:
         return F.softmax(self.spx(self.spx_2(self.spx_4(left.pyramid[0]), left.stem_2)), dim=1)
+
+    def _cost_prediction(
+        self, cost: torch.Tensor, hyp: Hypotheses, spx_weights: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(pred_up [B, H, W], pred [B, 1, H/4, W/4])`` of one ``[B, K, H/4, W/4]`` cost; ``pred_up``
+        in full-resolution pixels, ``pred`` in 1/4-resolution pixels."""
+        pred = topk_regression(cost, hyp.disparities, _REGRESSION_TOP)
+        return superpixel_upsample(pred, spx_weights) * _SCALE, pred
 
     def _attention_prediction(
         self, logits: torch.Tensor, hyp: Hypotheses, spx_weights: torch.Tensor
@@ -124,6 +177,8 @@ class _FastACVFamily(nn.Module, ABC):
 
         Train: ``[pred_up, pred (1/4), pred_att_up, pred_att (1/4)]`` (attention-only:
         ``[pred_att_up, pred_att]``); eval: ``[pred_up]`` (attention-only: ``[pred_att_up]``).
+        With ``num_hourglasses`` N > 1 the train list goes on with ``pred{i}_up, pred{i} (1/4)`` of
+        stacked hourglass i = 1 .. N - 1 (the released ``hourglass`` gives ``pred_up``/``pred``).
 
         ``return_confidence=True`` (eval only) returns ``[disparity, confidence]``, confidence
         ``[B, H, W]`` in [0, 1] defined as follows. Over the K hypotheses take the network's final
@@ -147,12 +202,15 @@ class _FastACVFamily(nn.Module, ABC):
                 return [pred_att_up, pred_att]
             disparity, estimate = pred_att_up, pred_att.unsqueeze(1) / _SCALE
         else:
-            cost = self._aggregated_cost(left_view, right_view, hyp)
-            pred = topk_regression(cost, hyp.disparities, _REGRESSION_TOP)
-            disparity = superpixel_upsample(pred, spx_weights) * _SCALE
+            cost, *intermediate = self._aggregated_costs(left_view, right_view, hyp)
+            disparity, pred = self._cost_prediction(cost, hyp, spx_weights)
             if self.training:
                 pred_att_up, pred_att, _ = self._attention_prediction(logits, hyp, spx_weights)
-                return [disparity, pred.squeeze(1) * _SCALE, pred_att_up, pred_att]
+                outputs = [disparity, pred.squeeze(1) * _SCALE, pred_att_up, pred_att]
+                for extra_cost in intermediate:
+                    extra_up, extra = self._cost_prediction(extra_cost, hyp, spx_weights)
+                    outputs += [extra_up, extra.squeeze(1) * _SCALE]
+                return outputs
             distribution, estimate = F.softmax(cost, dim=1), pred
         if not return_confidence:
             return [disparity]
@@ -234,3 +292,17 @@ def fast_acvnet(**kwargs) -> FastACVNet:
 def fast_acvnet_plus(**kwargs) -> FastACVNetPlus:
     """Fast-ACVNet+ (1/4 correlation, no VAP, F2I top-k, 3.20 M params)."""
     return FastACVNetPlus(**kwargs)
+
+
+def fast_cascade(num_hourglasses: int, **kwargs) -> FastACVNet:
+    """Fast-ACVNet without the attention filter (the paper's cascade cost volume: the F2I
+    hypotheses are kept, their probabilities do not weight the volume) and ``num_hourglasses``
+    stacked guided hourglasses. ``fast_cascade_hg1`` has Fast-ACVNet's keys and parameters."""
+    return FastACVNet(attention_filter=False, num_hourglasses=num_hourglasses, **kwargs)
+
+
+for _count in (1, 2, 3):
+    register_model(
+        f"fast_cascade_hg{_count}", input_multiple=32,
+        description=f"Fast-ACV without attention filter (cascade volume), {_count} guided hourglass(es)",
+    )(partial(fast_cascade, _count))

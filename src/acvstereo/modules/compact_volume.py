@@ -27,13 +27,16 @@ def warp_right_features(right: torch.Tensor, disparities: torch.Tensor) -> torch
 
 
 def compact_concat_volume(
-    left: torch.Tensor, right: torch.Tensor, hypotheses: torch.Tensor, weights: torch.Tensor
+    left: torch.Tensor, right: torch.Tensor, hypotheses: torch.Tensor, weights: torch.Tensor | None
 ) -> torch.Tensor:
     """Fast-ACV (paper Eq. 13): ``weights * cat(left, right(x - d))`` over the hypotheses only.
 
     ``left``/``right`` ``[B, C, H, W]``, ``hypotheses`` ``[B, K, H, W]`` (disparities in feature
     pixels), ``weights`` ``[B, 1, K, H, W]``; returns ``[B, 2C, K, H, W]``. Weighting each half
     before concatenating gives the same numbers without materialising the unweighted volume.
+    ``weights=None`` leaves the volume unfiltered (the paper's cascade cost volume).
     """
     warped = warp_right_features(right, hypotheses)
+    if weights is None:
+        return torch.cat((left.unsqueeze(2).expand(-1, -1, hypotheses.shape[1], -1, -1), warped), dim=1)
     return torch.cat((weights * left.unsqueeze(2), weights * warped), dim=1)

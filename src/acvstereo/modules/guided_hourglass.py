@@ -109,7 +109,8 @@ class GuidedHourglass(nn.Module):
         scale = 4 * 2 ** (self._first_level + level)
         return f"feature_att_{'up_' if up else ''}{scale}"
 
-    def forward(self, volume: torch.Tensor, pyramid: Sequence[torch.Tensor]) -> torch.Tensor:
+    def _decode(self, volume: torch.Tensor, pyramid: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Encoder and decoder: level 1 (half the input resolution, ``multipliers[0] * C`` channels)."""
         levels = []
         x = volume
         for j in range(1, self._depth + 1):
@@ -120,6 +121,21 @@ class GuidedHourglass(nn.Module):
             x = torch.cat((getattr(self, f"conv{j}_up")(x), levels[j - 2]), dim=1)
             x = getattr(self, self._agg_name(j))(x)
             x = getattr(self, self._att_name(j - 1, up=True))(x, pyramid[self._first_level + j - 1])
+        return x
+
+    def upsampled_volume(self, volume: torch.Tensor, pyramid: Sequence[torch.Tensor]) -> torch.Tensor:
+        """The ``[B, C, D, H, W]`` volume at the input resolution before ``conv_final`` (refine head
+        only): what a stacked hourglass hands to the next one."""
+        if not self._refine_head:
+            raise ValueError("upsampled_volume needs a refine head (refine_head=True): the plain head "
+                             "up-samples straight to one channel")
+        return self.conv1_up_(self._decode(volume, pyramid))
+
+    def cost(self, upsampled: torch.Tensor) -> torch.Tensor:
+        """The refine head's ``conv_final``: the ``[B, 1, D, H, W]`` cost of :meth:`upsampled_volume`."""
+        return self.conv_final(upsampled)
+
+    def forward(self, volume: torch.Tensor, pyramid: Sequence[torch.Tensor]) -> torch.Tensor:
         if self._refine_head:
-            return self.conv_final(self.conv1_up_(x))
-        return self.conv1_up(x)
+            return self.cost(self.upsampled_volume(volume, pyramid))
+        return self.conv1_up(self._decode(volume, pyramid))

@@ -15,7 +15,10 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from ..errors import AcvStereoError
-from .losses import reference_loss_weights
+from .losses import default_loss_weights
+
+if typing.TYPE_CHECKING:
+    from torch import nn
 
 __all__ = [
     "ConfigError",
@@ -319,7 +322,7 @@ def _check_model(config: TrainConfig) -> None:
         raise ConfigError(f"model: {exc}") from None
 
 
-def _check_buildable(config: TrainConfig, stage: StageConfig, where: str) -> None:
+def _check_buildable(config: TrainConfig, stage: StageConfig, where: str) -> nn.Module:
     """Build the stage's model on the meta device (no memory, no compute): the model's own checks
     of ``max_disp``, the stage mode and ``model_options`` then fail here, before training."""
     import torch
@@ -328,7 +331,7 @@ def _check_buildable(config: TrainConfig, stage: StageConfig, where: str) -> Non
 
     try:
         with torch.device("meta"):
-            create_model(config.model, max_disp=config.max_disp, attention_only=stage.attention_only,
+            return create_model(config.model, max_disp=config.max_disp, attention_only=stage.attention_only,
                          freeze_attention=stage.freeze_attention, **config.model_options)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: cannot build {config.model!r}: {' '.join(str(exc).split())}") from None
@@ -376,15 +379,16 @@ def _check_stage(config: TrainConfig, stage: StageConfig, where: str) -> None:
                           f"got {stage.lr_milestones}")
     if stage.attention_only and stage.freeze_attention:
         raise ConfigError(f"{where}: attention_only and freeze_attention exclude each other")
-    _check_buildable(config, stage, where)
-    reference = reference_loss_weights(config.model, stage.attention_only, stage.freeze_attention)
+    model = _check_buildable(config, stage, where)
+    default = default_loss_weights(config.model, model, stage.attention_only, stage.freeze_attention)
     if stage.loss_weights is None:
-        if reference is None:
-            raise ConfigError(f"{where}.loss_weights must be given for model {config.model!r}")
-    elif reference is not None and len(stage.loss_weights) != len(reference):
+        if default is None:
+            raise ConfigError(f"{where}.loss_weights must be given for model {config.model!r} "
+                              f"(it has no loss_weights of its own)")
+    elif default is not None and len(stage.loss_weights) != len(default):
         raise ConfigError(
             f"{where}.loss_weights has {len(stage.loss_weights)} weights but {config.model!r} returns "
-            f"{len(reference)} outputs in this stage (released weights: {list(reference)})"
+            f"{len(default)} outputs in this stage (default weights: {list(default)})"
         )
 
 

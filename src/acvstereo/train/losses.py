@@ -1,5 +1,8 @@
 """Training loss of the released code: weighted smooth L1 over the model's outputs.
 
+A stage without ``loss_weights`` uses :func:`default_loss_weights`: the released weights for the
+four reference models, otherwise the model's own ``loss_weights`` attribute.
+
 Every output is compared on the pixels ``0 < gt < max_disp`` with ``F.smooth_l1_loss`` (beta 1,
 mean over those pixels). Outputs smaller than the ground truth (Fast-ACVNet's 1/4 maps) are compared
 with the ground truth down-sampled by nearest neighbour; its values are *not* divided by 4 because
@@ -12,11 +15,13 @@ from typing import Sequence
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 __all__ = [
     "REFERENCE_LOSS_WEIGHTS",
     "training_mode",
     "reference_loss_weights",
+    "default_loss_weights",
     "valid_disparity_mask",
     "ground_truth_like",
     "masked_smooth_l1",
@@ -60,6 +65,19 @@ def reference_loss_weights(
     if family is None:
         return None
     return REFERENCE_LOSS_WEIGHTS[family].get(training_mode(attention_only, freeze_attention))
+
+
+def default_loss_weights(
+    model_name: str, model: nn.Module, attention_only: bool = False, freeze_attention: bool = False
+) -> tuple[float, ...] | None:
+    """The weights of a stage whose config gives none: :func:`reference_loss_weights` for the
+    reference models, else ``model.loss_weights`` (one per training output of ``model``, built in
+    the stage's mode); None if there are neither."""
+    reference = reference_loss_weights(model_name, attention_only, freeze_attention)
+    if reference is not None:
+        return reference
+    own = getattr(model, "loss_weights", None)
+    return None if own is None else tuple(float(weight) for weight in own)
 
 
 def valid_disparity_mask(gt: torch.Tensor, max_disp: float) -> torch.Tensor:

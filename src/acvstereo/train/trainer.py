@@ -40,7 +40,7 @@ from .distributed import (
     unwrap_model,
     wrap_model,
 )
-from .losses import multi_output_loss, reference_loss_weights
+from .losses import default_loss_weights, multi_output_loss
 from .observe import RunLog, disparity_panels, format_epoch_summary
 
 __all__ = ["Progress", "Trainer", "lr_at_epoch", "find_resume_checkpoint", "run_training"]
@@ -251,7 +251,7 @@ class Trainer:
         self.resume_state = None
         self.progress.weights_stage = stage_index
         weights = stage.loss_weights or list(
-            reference_loss_weights(config.model, stage.attention_only, stage.freeze_attention))
+            default_loss_weights(config.model, model, stage.attention_only, stage.freeze_attention))
         val: dict[str, float] = {}
         for epoch in range(self.progress.epoch, stage.epochs):
             started = time.time()
