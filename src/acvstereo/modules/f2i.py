@@ -12,6 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..precision import full_precision
+
 __all__ = ["top_k_indices", "Hypotheses", "FineToImportantSampler"]
 
 
@@ -36,6 +38,7 @@ class FineToImportantSampler(nn.Module):
         super().__init__()
         self.k = k
 
+    @full_precision
     def forward(self, logits: torch.Tensor) -> Hypotheses:
         if not 1 <= self.k <= logits.shape[2]:
             raise ValueError(f"F2I k={self.k} must be between 1 and the {logits.shape[2]} disparities")

@@ -5,9 +5,12 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ..precision import full_precision
+
 __all__ = ["superpixel_upsample"]
 
 
+@full_precision
 def superpixel_upsample(low: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """Up-sample ``low`` ``[B, 1, h, w]`` by the factor ``s = H / h`` with ``weights`` ``[B, 9, H, W]``
     (softmax over the 9 neighbours, row-major 3x3, zero outside the image). Returns ``[B, H, W]``.

@@ -5,11 +5,13 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ..precision import full_precision
 from .f2i import top_k_indices
 
 __all__ = ["topk_regression", "attention_regression", "hypothesis_confidence"]
 
 
+@full_precision
 def topk_regression(cost: torch.Tensor, hypotheses: torch.Tensor, k: int = 2) -> torch.Tensor:
     """Softmax over each pixel's ``k`` highest costs, weighted sum of their hypotheses.
 
@@ -20,6 +22,7 @@ def topk_regression(cost: torch.Tensor, hypotheses: torch.Tensor, k: int = 2) ->
     return (torch.gather(hypotheses, 1, best) * probabilities).sum(dim=1, keepdim=True)
 
 
+@full_precision
 def attention_regression(
     logits: torch.Tensor, indices: torch.Tensor, hypotheses: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -32,6 +35,7 @@ def attention_regression(
     return (probabilities * hypotheses).sum(dim=1), probabilities
 
 
+@full_precision
 def hypothesis_confidence(
     probabilities: torch.Tensor, hypotheses: torch.Tensor, estimate: torch.Tensor, radius: float = 1.0
 ) -> torch.Tensor:

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..precision import full_precision
 from .compact_volume import warp_right_features
 
 __all__ = ["NEIGHBOUR_OFFSETS", "sample_neighbours", "disparity_moments", "VolumeAttentionPropagation"]
@@ -54,6 +55,7 @@ class VolumeAttentionPropagation(nn.Module):
     checkpoints keep them, and are passed in.
     """
 
+    @full_precision
     def forward(
         self,
         logits: torch.Tensor,
