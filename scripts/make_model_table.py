@@ -33,6 +33,17 @@ PAPER = {
     "psmnet_fast_acv": ("PSM+Fast-ACV", 4.52, 436.8),
     "psmnet_vap": ("PSMNet-VAP", None, 964.2),
 }
+# Tab. "fast_acv_performance": (registered name, options, attention filter, hourglasses, paper EPE,
+# D1 %, runtime ms). The table's header reads "D1, EPE, Params. (M)", but its filtered one-hourglass
+# row is Fast-ACVNet (EPE 0.64 px, D1 2.49 %, 39 ms in Tab. "vap_topk"): the columns are EPE, D1, ms.
+FAST_ACV_ABLATION = [
+    ("fast_cascade_hg1", {}, False, 1, 0.83, 3.56, 39),
+    ("fast_cascade_hg2", {}, False, 2, 0.78, 3.23, 46),
+    ("fast_cascade_hg3", {}, False, 3, 0.74, 2.92, 52),
+    ("fast_acvnet", {}, True, 1, 0.64, 2.49, 39),
+    ("fast_acvnet", {"num_hourglasses": 2}, True, 2, 0.62, 2.33, 46),
+    ("fast_acvnet", {"num_hourglasses": 3}, True, 3, 0.60, 2.20, 52),
+]
 RATIOS = [("gwcnet_fast_acv", "gwcnet"), ("psmnet_fast_acv", "psmnet"), ("gwcnet_acv", "gwcnet"),
           ("psmnet_acv", "psmnet"), ("gwcnet_vap", "gwcnet"), ("psmnet_vap", "psmnet")]
 
@@ -57,6 +68,31 @@ GUESSES = """\
 - **VAP as a plug-in.** VAP refines the trilinearly up-sampled full-resolution volume of every
   output head; its matching features are a 16-channel full-resolution stem (two 3x3 convs). This
   choice gives +2.7 G (Gwc) and +2.6 G (PSM) against the paper's +2.8 G and +2.3 G.
+- **Fast-ACV without the attention filter (the cascade volume), Tab. "fast_acv_performance".**
+  `fast_cascade_hg{1,2,3}` are Fast-ACVNet with `attention_filter=False`: the same MobileNetV2 +
+  FeatUp features, 1/8 correlation, attention hourglass, VAP and F2I top-24 hypotheses; the compact
+  concatenation volume at those hypotheses is not multiplied by their probabilities. The paper does
+  not say how the hourglasses are stacked. Chosen: the released `hourglass` stays last (so
+  `fast_cascade_hg1` has Fast-ACVNet's keys and 3,075,361 parameters and loads its checkpoints);
+  each hourglass before it (`stacked_hourglasses.<i>`) is the same guided hourglass with the refine
+  head of Fast-ACVNet's attention hourglass (deconvolution back to 16 channels at 1/4, then a
+  3x3x3 `conv_final` to one channel) and hands its 16-channel volume to the next, with no residual
+  between hourglasses (as ACVNet). Every head is read out like the final one: top-2 regression and
+  superpixel up-sampling with the shared weights. The attention estimate stays supervised (the
+  coarse stage of a cascade is supervised too) and the schedule is Fast-ACVNet's (attention only,
+  then complete). `fast_acvnet` with `num_hourglasses=2/3` gives the filtered rows of the table.
+  In the paper convention about half of an extra hourglass's count is its refine head's
+  deconvolution at 1/4, which that convention (per output element) counts 8 times over; the
+  torch-convention ratios, which count its real work, are the fairer comparison with the paper's
+  runtime ratios.
+- **Train outputs and loss weights of the stacked models (not in the paper).** Train mode returns
+  `[pred_up, pred (1/4), pred_att_up, pred_att (1/4)]` as Fast-ACVNet (the last hourglass's head
+  first), then `pred{i}_up, pred{i} (1/4)` of stacked hourglass i = 1 .. N-1; eval returns
+  `[pred_up]`; attention-only training `[pred_att_up, pred_att]`. `model.loss_weights` are the
+  released `[1.0, 0.3, 0.5, 0.3]`, then `(w, 0.3 w)` per stacked hourglass, `w` the GwcNet/ACVNet
+  deep-supervision weight of its position (0.7 for the one before the last, 0.5 before that): two
+  hourglasses `[1.0, 0.3, 0.5, 0.3, 0.7, 0.21]`, three `[1.0, 0.3, 0.5, 0.3, 0.5, 0.15, 0.7, 0.21]`.
+  The trainer uses them when a stage gives no `loss_weights`.
 - **FLOP convention.** The paper's FLOPs are multiply-adds with transposed convolutions counted per
   output element (thop's convention): with it our GwcNet counts 974 G against 976.4 G. PyTorch's
   FlopCounterMode (2 FLOPs per multiply-add, transposed convolutions per input element) is reported
@@ -67,6 +103,33 @@ GUESSES = """\
 
 def _fmt(value, digits=2) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
+
+
+def build_fast_acv_ablation() -> list[str]:
+    """Markdown lines of the Fast-ACV ablation: our parameters and FLOPs beside the paper's metrics."""
+    lines = [
+        "", '## Fast-ACV ablation (Tab. "fast_acv_performance")', "",
+        "The paper gives accuracy and runtime, not parameters or FLOPs; ratios are against the "
+        "one-hourglass model of the same row group. The paper's header reads D1, EPE, Params. (M), "
+        "but its values are EPE, D1 and runtime: the filtered one-hourglass row is Fast-ACVNet "
+        "(0.64 px, 2.49 %, 39 ms in Tab. \"vap_topk\").", "",
+        "| model | attention filter | hourglasses | params (M) | GFLOPs (paper conv.) | ratio "
+        "| torch GFLOPs | ratio | paper EPE (px) | paper D1 (%) | paper ms | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    base = {}
+    for name, options, attention_filter, count, epe, d1, ms in FAST_ACV_ABLATION:
+        params = count_parameters(create_model(name, **options)) / 1e6
+        macs = count_flops(name, HEIGHT, WIDTH, convention="paper", **options) / 1e9
+        flops = count_flops(name, HEIGHT, WIDTH, **options) / 1e9
+        base_macs, base_flops, base_ms = base.setdefault(attention_filter, (macs, flops, ms))
+        label = ", ".join([f"`{name}`", *(f"`{k}={v}`" for k, v in options.items())])
+        lines.append(
+            f"| {label} | {'yes' if attention_filter else 'no'} | {count} | {params:.3f} | {macs:.1f} "
+            f"| {macs / base_macs:.2f} | {flops:.1f} | {flops / base_flops:.2f} | {epe:.2f} | {d1:.2f} "
+            f"| {ms} | {ms / base_ms:.2f} |"
+        )
+    return lines
 
 
 def build_table() -> str:
@@ -100,6 +163,7 @@ def build_table() -> str:
         ours_torch = torch_flops[numerator] / torch_flops[denominator]
         lines.append(f"| `{numerator}` / `{denominator}` | {ours:.3f} | {paper:.3f} | {ours / paper:.3f} "
                      f"| {ours_torch:.3f} |")
+    lines += build_fast_acv_ablation()
     return "\n".join(lines) + "\n\n" + GUESSES
 
 

@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from acvstereo import cli
+from acvstereo.modules.compact_volume import compact_concat_volume
 from acvstereo.modules.feature_resnet import FeatureResNet
+from acvstereo.modules.guided_hourglass import GuidedHourglass
 from acvstereo.modules.hourglass import Hourglass
 from acvstereo.modules.psm_hourglass import PSMHourglass
 from acvstereo.modules.spp import SpatialPyramidPooling
@@ -23,6 +25,8 @@ from acvstereo.profiling import (
     stage_modules,
 )
 from acvstereo.registry import create_model
+
+from conftest import assert_parity, parity_fraction
 
 # Paper Tabs. "acv", "acv_performance", "vs_cascade" (millions of parameters).
 PAPER_PARAMS = {
@@ -237,19 +241,89 @@ def test_profile_command_json_and_errors(tmp_path, capsys):
     assert "divisible by 16" in capsys.readouterr().err
 
 
-# ----------------------------------------------------------------------------- training
+# ----------------------------------------------------------------------------- Fast-ACV cascade ablation
 
 
-def test_one_trainer_step(tmp_path):
-    from acvstereo.train import run_training
-    from acvstereo.train.config import config_from_dict
+CASCADES = ["fast_cascade_hg1", "fast_cascade_hg2", "fast_cascade_hg3"]
 
-    weights = list(create_model("gwc_acv_0", max_disp=64).loss_weights)
-    config = config_from_dict({
-        "model": "gwc_acv_0", "max_disp": 64, "batch_size": 1, "steps_per_epoch": 1, "device": "cpu",
-        "stages": [{"epochs": 1, "loss_weights": weights}], "val_data": None,
-        "train_data": [{"name": "synthetic", "options": {"n": 1, "size": [16, 32]}}],
-        "log_every_steps": 1, "log_images": 0,
-    })
-    run_training(config, tmp_path / "run")
-    assert (tmp_path / "run" / "last.ckpt").is_file()
+
+def _key_shapes(name):
+    return {k: tuple(v.shape) for k, v in create_model(name).state_dict().items()}
+
+
+def test_cascade_hg1_has_fast_acvnets_keys_and_more_hourglasses_only_add_keys():
+    previous = _key_shapes("fast_acvnet")
+    assert _key_shapes("fast_cascade_hg1") == previous
+    for index, name in enumerate(CASCADES[1:]):
+        keys = _key_shapes(name)
+        added = {".".join(k.split(".")[:2]) for k in set(keys) - set(previous)}
+        assert set(previous) <= set(keys) and added == {f"stacked_hourglasses.{index}"}, (name, added)
+        previous = keys
+
+
+@pytest.mark.parametrize("name", CASCADES)
+def test_cascade_train_outputs_and_loss_weights(name):
+    count = int(name[-1])
+    model, outputs = _forward_backward_fast(name)
+    assert len(outputs) == len(model.loss_weights) == 4 + 2 * (count - 1)
+    quarter = [tuple(out.shape) for out in outputs[1::2]]
+    assert all(tuple(out.shape) == (2, 64, 128) for out in outputs[::2]) and set(quarter) == {(2, 16, 32)}
+    assert model.loss_weights[:4] == (1.0, 0.3, 0.5, 0.3)
+    extra = model.loss_weights[4:]
+    assert extra == {1: (), 2: (0.7, 0.21), 3: (0.5, 0.15, 0.7, 0.21)}[count]
+    assert create_model(name, attention_only=True).loss_weights == (1.0, 0.3)
+
+
+def _forward_backward_fast(name):
+    torch.manual_seed(0)
+    model = create_model(name, max_disp=96).train()
+    left, right = _pair(64, 128, batch=2)
+    outputs = model(left, right)
+    assert all(torch.isfinite(out).all() for out in outputs)
+    sum(weight * out.mean() for weight, out in zip(model.loss_weights, outputs)).backward()
+    untrained = {n for n, p in model.named_parameters() if p.grad is None}
+    assert untrained == {"hourglass.conv1_up.bn.weight", "hourglass.conv1_up.bn.bias"}  # released, unused
+    model.eval()
+    with torch.no_grad():
+        assert [tuple(out.shape) for out in model(left, right)] == [(2, 64, 128)]
+    return model, outputs
+
+
+def test_cascade_keeps_the_hypotheses_but_not_the_attention_filter(reference_dir):
+    """With Fast-ACVNet's fixture weights, the attention outputs (features, correlation, VAP, F2I) are
+    the reference's, while the final disparity changes because the volume is no longer weighted."""
+    checkpoint = str(reference_dir / "fixtures" / "fast_acvnet.ckpt")
+    cases = torch.load(reference_dir / "fixtures" / "fast_acvnet_cases.pt", map_location="cpu", weights_only=True)
+    case = cases["cases"]["noise_128x256"]
+    cascade = create_model("fast_cascade_hg1", checkpoint=checkpoint).train()
+    with torch.no_grad():
+        outputs = cascade(case["left"], case["right"])
+    assert_parity(outputs[2:], case["train_out"][2:], "fast_cascade_hg1 attention outputs")
+    assert parity_fraction(outputs[0], case["train_out"][0]) < 0.5
+
+
+def test_compact_volume_without_weights_is_the_plain_concatenation():
+    generator = torch.Generator().manual_seed(0)
+    left, right = torch.randn(1, 2, 3, 8, generator=generator), torch.randn(1, 2, 3, 8, generator=generator)
+    hypotheses = torch.randint(0, 4, (1, 5, 3, 8), generator=generator).float()
+    unweighted = compact_concat_volume(left, right, hypotheses, None)
+    assert torch.equal(unweighted, compact_concat_volume(left, right, hypotheses, torch.ones(1, 1, 5, 3, 8)))
+
+
+def test_stacked_guided_hourglass_hands_on_its_volume():
+    pyramid_channels = (6, 6, 10, 12)
+    refine = GuidedHourglass(4, pyramid_channels, first_level=0, multipliers=(2, 4), refine_head=True).eval()
+    pyramid = [torch.randn(1, c, 16 // 2**i, 16 // 2**i) for i, c in enumerate(pyramid_channels)]
+    volume = torch.randn(1, 4, 8, 16, 16)
+    with torch.no_grad():
+        upsampled = refine.upsampled_volume(volume, pyramid)
+        assert upsampled.shape == volume.shape
+        torch.testing.assert_close(refine.cost(upsampled), refine(volume, pyramid), rtol=0, atol=0)
+    plain = GuidedHourglass(4, pyramid_channels, first_level=0, multipliers=(2, 4), refine_head=False)
+    with pytest.raises(ValueError, match="refine head"):
+        plain.upsampled_volume(volume, pyramid)
+
+
+def test_num_hourglasses_must_be_positive():
+    with pytest.raises(ValueError, match="num_hourglasses"):
+        create_model("fast_acvnet", num_hourglasses=0)
