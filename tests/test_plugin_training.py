@@ -14,18 +14,11 @@ from acvstereo.train import run_training
 from acvstereo.train.config import config_from_dict
 from acvstereo.train.losses import default_loss_weights, reference_loss_weights
 
+from predict_fixtures import one_thread  # noqa: F401  (autouse fixture: one torch thread)
+
 MAX_DISP_CANDIDATES = (64, 96, 128, 192)
 CROP = (64, 128)
 REFERENCE_MODELS = ("acvnet", "acvnet_small", "fast_acvnet", "fast_acvnet_plus")
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny 3D volumes run fastest on one thread (and do not fight other processes for cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _smallest_max_disp(name: str) -> int:

@@ -116,12 +116,12 @@ class _FastACVFamily(nn.Module, ABC):
         self.spx = nn.Sequential(nn.ConvTranspose2d(64, 9, kernel_size=4, stride=2, padding=1))
 
     def _loss_weights(self, num_hourglasses: int) -> tuple[float, ...]:
-        final = (1.0, _QUARTER_WEIGHT)
         if self.attention_only:
-            return final
-        extra = deep_supervision_weights(num_hourglasses)[:-1]
-        return (*final, _ATTENTION_WEIGHT, _QUARTER_WEIGHT,
-                *(w for weight in extra for w in (weight, round(_QUARTER_WEIGHT * weight, 6))))
+            return (1.0, _QUARTER_WEIGHT)
+        weights = [1.0, _QUARTER_WEIGHT, _ATTENTION_WEIGHT, _QUARTER_WEIGHT]
+        for weight in deep_supervision_weights(num_hourglasses)[:-1]:
+            weights += [weight, round(_QUARTER_WEIGHT * weight, 6)]
+        return tuple(weights)
 
     def _view_features(self, image: torch.Tensor) -> _ViewFeatures:
         pyramid = self.feature_up(self.feature(image))

@@ -61,7 +61,9 @@ class GuidedHourglass(nn.Module):
     ``conv{j}_up`` (4x4x4 deconv) is concatenated with level ``j-1``, reduced by an aggregation
     (1x1x1 then two 3x3x3 blocks) and gated again (``feature_att_up_<s>``). The head maps level 1
     back to the input resolution with a single output channel: ``[B, 1, D, H, W]`` for input
-    ``[B, C, D, H, W]`` (D, H, W divisible by ``2 ** len(multipliers)``).
+    ``[B, C, D, H, W]`` (D, H, W divisible by ``2 ** len(multipliers)``). A refine head passes
+    through C channels at the input resolution first (:meth:`upsampled_volume`, then :meth:`cost`),
+    which is how hourglasses are stacked.
     """
 
     def __init__(
