@@ -1,0 +1,67 @@
+"""``acvstereo benchmark``: the JSON report's structure on a tiny size with one repeat (never timings),
+the table, the timing helper, the ceiling and the refusals."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from acvstereo.benchmark import format_table, matmul_ceiling, time_forward, write_json
+from acvstereo.cli import main
+from acvstereo.profiling import STAGE_NAMES
+
+
+def test_benchmark_command_writes_the_report(tmp_path, capsys):
+    target = tmp_path / "bench.json"
+    argv = ["benchmark", "--model", "fast_acvnet_plus", "--size", "64x64", "--threads", "1",
+            "--precision", "fp32,bf16", "--repeats", "1", "--json", str(target)]
+    assert main(argv) == 0
+    report = json.loads(target.read_text())
+    assert report["size"] == [64, 64] and report["threads"] == 1 and report["repeats"] == 1
+    assert set(report["matmul_ceiling_gflops"]) == {"fp32", "bf16"}
+    paths = [(r["precision"], r["backend"]) for r in report["results"]]
+    assert paths == [("fp32", "torch"), ("bf16", "torch")]
+    for entry in report["results"]:
+        assert "error" not in entry, entry
+        assert len(entry["times_s"]) == 1 and entry["median_s"] > 0 and entry["flops"] > 0
+        assert entry["peak_rss_mb"] >= entry["baseline_rss_mb"] > 0
+        assert set(entry["stages_ms"]) == set(STAGE_NAMES)
+        assert {"gflops_per_s", "speedup_vs_exact", "memory_vs_exact", "precision_run"} <= set(entry)
+    assert report["results"][0]["speedup_vs_exact"] == 1.0
+    assert "| fast_acvnet_plus | torch fp32 |" in capsys.readouterr().out
+    assert main(argv) == 2  # the report is kept unless --overwrite
+    assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--precision", "fp8", "unknown precision"), ("--size", "64", "HxW"), ("--model", "nope", "unknown model"),
+])
+def test_benchmark_rejects_bad_options(tmp_path, capsys, option, value, message):
+    argv = {"--model": "fast_acvnet_plus", "--size": "64x64", "--json": str(tmp_path / "b.json"), option: value}
+    assert main(["benchmark", *[x for pair in argv.items() for x in pair]]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "b.json").exists()
+
+
+def test_time_forward_counts_warmup_and_repeats():
+    calls = []
+    timing = time_forward(lambda: calls.append(1), repeats=3, warmup=2)
+    assert len(calls) == 5 and len(timing["times_s"]) == 3
+    assert timing["min_s"] <= timing["median_s"] <= timing["max_s"] and timing["spread"] >= 0
+
+
+def test_matmul_ceiling_is_positive():
+    assert matmul_ceiling(torch.float32, threads=1, size=128, repeats=1) > 0
+
+
+def test_table_marks_failed_paths_and_json_is_atomic(tmp_path):
+    report = {"size": [64, 64], "threads": 1, "repeats": 1,
+              "matmul_ceiling_gflops": {"fp32": 100.0, "bf16": 500.0},
+              "results": [{"model": "m", "precision": "fp32", "backend": "onnxruntime", "error": "boom"}]}
+    assert "boom" in format_table(report)
+    path = write_json(report, tmp_path / "r.json")
+    assert json.loads(path.read_text()) == report
+    with pytest.raises(FileExistsError):
+        write_json(report, path)
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
