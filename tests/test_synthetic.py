@@ -248,3 +248,16 @@ def test_dataset_transform_and_argument_checks():
         SyntheticStereo(0)
     with pytest.raises(ValueError, match="size"):
         SyntheticStereo(1, size=(4, 32))
+
+
+def test_low_texture_probability_controls_the_share_of_low_texture_layers():
+    from acvstereo.data.synthetic import make_texture
+
+    def vertical_gradients(p):
+        rng = np.random.default_rng(5)
+        textures = [make_texture(rng, 32, low_texture_p=p) for _ in range(40)]
+        return np.array([np.abs(np.diff(t, axis=0)).mean() for t in textures])
+
+    low, textured = vertical_gradients(1.0), vertical_gradients(0.0)
+    assert (low < 0.02).all() and np.median(low) < 0.004
+    assert np.median(textured) > 0.01

@@ -19,7 +19,7 @@ import numpy as np
 from . import metrics
 from .errors import InputError
 from .io import write_pfm, write_png_rgb
-from .predict import StereoMatcher
+from .predict import DEFAULT_MODEL, StereoMatcher
 from .visualize import colorize, colorize_confidence, error_map, side_by_side
 
 __all__ = ["DemoScores", "load_motorcycle", "sgbm_disparity", "fill_from_left", "score", "run_demo"]
@@ -97,7 +97,7 @@ def _prepare_output(out_dir: Path, overwrite: bool) -> None:
 
 def run_demo(
     out_dir: str | Path = "demo_out",
-    model: str = "fast_acvnet_plus",
+    model: str = DEFAULT_MODEL,
     checkpoint: str | None = None,
     scale: float = 1.0,
     precision: str = "fp32",

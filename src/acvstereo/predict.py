@@ -26,12 +26,14 @@ from .precision import PRECISIONS, autocast, prepare_model, resolve_precision
 from .registry import create_model, model_entry
 from .visualize import colorize
 
-__all__ = ["StereoMatcher", "Prediction", "bundled_checkpoint", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
+__all__ = ["StereoMatcher", "Prediction", "bundled_checkpoint", "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 # Below this the 1/4-resolution cost volume has fewer than 4 pixels a side: nothing left to match.
 MIN_SIDE = 16
+# The model whose weights ship inside the package (acvstereo/weights/): what StereoMatcher() runs.
+DEFAULT_MODEL = "fast_acvnet"
 BACKENDS = ("torch", "onnxruntime")
 
 
@@ -177,7 +179,7 @@ class StereoMatcher:
 
     def __init__(
         self,
-        model: str = "fast_acvnet_plus",
+        model: str = DEFAULT_MODEL,
         checkpoint: str | os.PathLike | None = None,
         device: str | torch.device = "cpu",
         max_disp: int = 192,

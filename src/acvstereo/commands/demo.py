@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..predict import DEFAULT_MODEL
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -12,7 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "the bundled weights and OpenCV StereoSGBM; write maps and a figure; print EPE/bad-2.",
     )
     parser.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
-    parser.add_argument("--model", default="fast_acvnet_plus", help="registered model name")
+    parser.add_argument("--model", default=DEFAULT_MODEL, help="registered model name")
     parser.add_argument("--checkpoint", help="weights to use instead of the bundled ones")
     parser.add_argument("--scale", type=float, default=1.0, help="resize the pair first (e.g. 0.5)")
     parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))

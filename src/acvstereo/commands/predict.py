@@ -10,6 +10,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..errors import InputError
+from ..predict import DEFAULT_MODEL
 from ..pairs import StereoPair, VideoPairs, pairs_from_globs, pairs_from_list, pairs_from_paths, pairs_from_side_by_side
 
 # Output flag -> file-name suffix; every pair NAME writes OUT/NAME<suffix>.
@@ -36,7 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source.add_argument("--video-sbs", metavar="VIDEO", help="one side-by-side stereo video")
     parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
     model = parser.add_argument_group("model")
-    model.add_argument("--model", default="fast_acvnet_plus", help="registered model name")
+    model.add_argument("--model", default=DEFAULT_MODEL,
+                       help=f"registered model name (default {DEFAULT_MODEL}: the bundled weights)")
     model.add_argument("--checkpoint", help="checkpoint file (default: the bundled weights)")
     model.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, …")
     model.add_argument("--max-disp", default="192", help="maximum disparity (default 192)")

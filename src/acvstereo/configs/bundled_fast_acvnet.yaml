@@ -15,21 +15,21 @@ train_data:
     crop: [128, 256]
     photometric: true
     occlusion_p: 0.3
-    options: {n: 1000000, size: [160, 288], max_disp: 96, seed: 0, n_objects: [6, 16], n_thin: [1, 4]}
+    options: {n: 1000000, size: [160, 288], max_disp: 96, seed: 0, n_objects: [6, 16], n_thin: [1, 4], low_texture_p: 0.1}
 val_data:
   name: synthetic
-  options: {n: 24, size: [160, 288], max_disp: 96, seed: 999}
+  options: {n: 24, size: [160, 288], max_disp: 96, seed: 999, low_texture_p: 0.1}
 steps_per_epoch: 50
 stages:
   - name: attention
-    epochs: 2
+    epochs: 1
     lr: 0.001
     attention_only: true
     loss_weights: [1.0, 0.3]
   - name: full
-    epochs: 10
+    epochs: 8
     lr: 0.001
-    lr_milestones: [7, 9]
+    lr_milestones: [6, 7]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
 save_every_steps: 25

@@ -96,13 +96,16 @@ def _flat(rng: np.random.Generator, size: int) -> np.ndarray:
 
 
 # Pattern makers with the range of colour contrast each is drawn with (low for low-texture ones).
-PROCEDURAL = (
+TEXTURED = (
     (_noise_octaves, (0.2, 0.9)),
     (_stripes, (0.2, 0.9)),
     (_checker, (0.2, 0.9)),
+)
+LOW_TEXTURE = (
     (_gradient, (0.05, 0.5)),
     (_flat, (0.01, 0.05)),
 )
+PROCEDURAL = TEXTURED + LOW_TEXTURE
 
 
 def _colorize(rng: np.random.Generator, pattern: np.ndarray, contrast: float) -> np.ndarray:
@@ -127,11 +130,27 @@ def _photo_crop(rng: np.random.Generator, size: int) -> np.ndarray:
     return np.clip(crop, 0, 1)
 
 
-def make_texture(rng: np.random.Generator, size: int = TEXTURE_SIZE) -> np.ndarray:
-    """A random ``size``×``size``×3 float32 texture in [0, 1]: a photo crop or a procedural pattern."""
-    if rng.random() < 0.5:
+def make_texture(
+    rng: np.random.Generator, size: int = TEXTURE_SIZE, low_texture_p: float | None = None
+) -> np.ndarray:
+    """A random ``size``×``size``×3 float32 texture in [0, 1]: a photo crop or a procedural pattern.
+
+    By default half are photo crops and half procedural patterns drawn uniformly (2 of the 5 are low
+    texture). ``low_texture_p`` instead sets the probability of a low-texture pattern outright; the
+    rest are photo crops or textured patterns (a training set that must learn matching quickly wants
+    it low, as FlyingThings3D is mostly richly textured).
+    """
+    if low_texture_p is None:
+        if rng.random() < 0.5:
+            return _photo_crop(rng, size)
+        choices = PROCEDURAL
+    elif rng.random() < low_texture_p:
+        choices = LOW_TEXTURE
+    elif rng.random() < 0.5:
         return _photo_crop(rng, size)
-    make_pattern, contrast = PROCEDURAL[int(rng.integers(len(PROCEDURAL)))]
+    else:
+        choices = TEXTURED
+    make_pattern, contrast = choices[int(rng.integers(len(choices)))]
     return _colorize(rng, make_pattern(rng, size), rng.uniform(*contrast))
 
 
@@ -414,8 +433,11 @@ def random_scene(
     max_disp: float = 192,
     n_objects: tuple[int, int] = (3, 8),
     n_thin: tuple[int, int] = (0, 3),
+    low_texture_p: float | None = None,
 ) -> StereoScene:
     """A random scene of ``size`` (H, W): background plane, objects and thin structures.
+
+    ``low_texture_p`` goes to :func:`make_texture` for every layer.
 
     Disparities lie in ``[0.5, min(max_disp, 0.6·W) − 1]`` (objects wider than most of the view
     would leave it entirely); the background takes the far part of that range.
@@ -427,12 +449,13 @@ def random_scene(
     # The right view sees background points up to x = W + far: keep the plane positive there.
     background_box = (0.0, 0.0, width + far, float(height))
     layers = [Layer(Everywhere(), _plane_within(rng, background_box, low, far),
-                    _random_texture_map(rng, make_texture(rng)))]
+                    _random_texture_map(rng, make_texture(rng, low_texture_p=low_texture_p)))]
     shapes = [_random_object(rng, height, width) for _ in range(int(rng.integers(n_objects[0], n_objects[1] + 1)))]
     shapes += [_random_thin_structure(rng, height, width) for _ in range(int(rng.integers(n_thin[0], n_thin[1] + 1)))]
     for shape in shapes:
         plane = _plane_within(rng, shape.bbox(), low, high)
-        layers.append(Layer(shape, plane, _random_texture_map(rng, make_texture(rng))))
+        texture = make_texture(rng, low_texture_p=low_texture_p)
+        layers.append(Layer(shape, plane, _random_texture_map(rng, texture)))
     return StereoScene(tuple(layers), height, width)
 
 
