@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -293,6 +294,16 @@ def test_bad_configs_fail_before_training(helper, changes, message):
     raw = {**json.loads(json.dumps(TINY_CONFIG)), **changes}
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         validate_config(config_from_dict(raw))
+
+
+@pytest.mark.parametrize("native_bf16", [True, False])
+def test_bf16_amp_on_a_cpu_without_native_bf16_warns(helper, monkeypatch, native_bf16):
+    monkeypatch.setattr("acvstereo.precision.cpu_supports_bf16", lambda: native_bf16)
+    raw = {**json.loads(json.dumps(TINY_CONFIG)), "amp": "bf16", "device": "cpu"}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        validate_config(config_from_dict(raw))
+    assert any("no native bf16" in str(w.message) for w in caught) is not native_bf16
 
 
 def test_cli_bad_config_is_one_line_and_trains_nothing(tmp_path, capsys):
