@@ -103,9 +103,16 @@ def _end_point_error(a: torch.Tensor, b: torch.Tensor) -> float:
     return (a - b).abs().mean().item()
 
 
-@pytest.mark.skipif(not cpu_supports_bf16(), reason="this CPU has no fast bf16 (AMX / AVX-512-BF16)")
+# Without AMX / AVX-512-BF16 autocast emulates bf16: same rounding, but minutes per case on 2 cores,
+# so such a CPU checks the cheapest case only.
+_NATIVE_BF16_ONLY = pytest.mark.skipif(not cpu_supports_bf16(),
+                                       reason="emulated bf16 is slow; one case runs on this CPU")
+
+
 @pytest.mark.parametrize("name, case_name", [
-    ("fast_acvnet", "real_160x288"), ("fast_acvnet_plus", "real_160x288"), ("acvnet", "real_96x208"),
+    pytest.param("fast_acvnet", "real_160x288", marks=_NATIVE_BF16_ONLY),
+    ("fast_acvnet_plus", "real_160x288"),
+    pytest.param("acvnet", "real_96x208", marks=_NATIVE_BF16_ONLY),
 ])
 def test_bf16_path_is_deterministic_and_close_to_fp32(reference_dir, name, case_name):
     case = torch.load(reference_dir / "fixtures" / f"{name}_cases.pt", weights_only=True)["cases"][case_name]
