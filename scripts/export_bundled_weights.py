@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 
 import torch
+import yaml
 from safetensors.torch import save_file
 
 from acvstereo.checkpoint import read_checkpoint, read_state_dict
@@ -88,8 +89,10 @@ def main() -> None:
     records = read_records(args.run)
     table = run_demo(Path(tempfile.mkdtemp(prefix="acvstereo-card-")), model=model_name, checkpoint=str(target))
     config = (args.run / "config.yaml").read_text() if (args.run / "config.yaml").is_file() else ""
+    amp = (yaml.safe_load(config) or {}).get("amp", "none") if config else "none"
     card = CARD.format(
         model=model_name, steps=steps, source=source.name, hours=wall_hours(records),
+        precision="fp32" if amp == "none" else f"{amp} autocast",
         hardware=f"{cpu_name()} {args.hardware}".strip(), curve=curve_table(records),
         demo=format_table(table), size_mb=target.stat().st_size / 1e6, config=config.strip(),
     )
@@ -108,7 +111,7 @@ predict` and `acvstereo demo` when no checkpoint is given.
   stereo data, no ImageNet-pretrained backbone.
 - **Training:** our trainer (`acvstereo train`) with the shipped config `bundled_fast_acvnet` (below),
   {steps} optimiser steps, exported from `{source}`.
-- **Wall time:** {hours:.2f} h on {hardware}, bf16 autocast; the CPU was shared with other work.
+- **Wall time:** {hours:.2f} h on {hardware}, {precision}.
 - **Reproduce:** `scripts/train_bundled_weights.sh` then this export script.
 
 ## Synthetic validation curve (held-out synthetic pairs)
