@@ -65,3 +65,12 @@ def test_table_marks_failed_paths_and_json_is_atomic(tmp_path):
     with pytest.raises(FileExistsError):
         write_json(report, path)
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
+
+
+def test_table_names_a_precision_that_fell_back():
+    entry = {"model": "m", "backend": "torch", "precision": "bf16", "precision_run": "fp32", "median_s": 1.0,
+             "spread": 0.1, "peak_rss_mb": 10.0, "inference_rss_mb": 5.0, "gflops_per_s": 1.0,
+             "speedup_vs_exact": 1.0, "memory_vs_exact": 1.0}
+    report = {"size": [64, 64], "threads": 1, "repeats": 1,
+              "matmul_ceiling_gflops": {"fp32": 100.0, "bf16": 500.0}, "results": [entry]}
+    assert "| torch fp32 (bf16 asked: no fast path here) |" in format_table(report)

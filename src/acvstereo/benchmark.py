@@ -185,7 +185,9 @@ def format_table(report: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for entry in report["results"]:
-        path = f"{entry['backend']} {entry.get('precision_run', entry['precision'])}"
+        ran = entry.get("precision_run", entry["precision"])
+        asked = "" if ran == entry["precision"] else f" ({entry['precision']} asked: no fast path here)"
+        path = f"{entry['backend']} {ran}{asked}"
         if "error" in entry:
             lines.append(f"| {entry['model']} | {path} | {entry['error']} |||||||")
             continue
