@@ -49,6 +49,13 @@ def test_groupwise_correlation_in_row_chunks_equals_loop(monkeypatch):
     torch.testing.assert_close(groupwise_correlation_volume(left, right, 6, 8), _loop_gwc(left, right, 6, 8))
 
 
+def test_row_chunks_are_small_eagerly_and_one_chunk_when_exporting(monkeypatch):
+    eager = volumes._row_chunks(96, volumes._CHUNK_ELEMENTS // 4)
+    assert len(eager) == 24 and eager[0] == slice(0, 4) and eager[-1] == slice(92, 96)
+    monkeypatch.setattr(torch.compiler, "is_exporting", lambda: True)
+    assert volumes._row_chunks(96, volumes._CHUNK_ELEMENTS // 4) == [slice(0, 96)]
+
+
 def test_groupwise_correlation_rejects_uneven_groups():
     left, right = _features(channels=10)
     with pytest.raises(ValueError, match="10 feature channels cannot be split into 4 groups"):

@@ -2,7 +2,10 @@
 
 The released code fills volumes with a Python loop over the D disparities. Here the right features are
 zero-padded on the left by D-1 columns and viewed through ``Tensor.unfold`` so that one strided view
-holds ``right(x - d)`` for every d; products are taken in row chunks so that memory stays bounded.
+holds ``right(x - d)`` for every d. The group-wise correlation takes its products in small row chunks
+(a few MB, so they stay in cache: with 256 MB chunks this build was 4.6x slower than the released
+loop) and on the unflipped view (a negative stride defeats vectorisation), flipping the reduced
+result instead.
 The arithmetic per element is the reference's (product, then mean over the group), so the numbers are
 the same.
 """
@@ -18,17 +21,23 @@ __all__ = [
     "l2_normalize_groups",
 ]
 
-# Elements of the per-chunk product tensor [B, C, rows, W, D]; bounds peak memory (~256 MB fp32).
-_CHUNK_ELEMENTS = 64 * 1024 * 1024
+# Elements of the per-chunk product tensor [B, C, rows, W, D] (16 MB fp32: cache-sized).
+_CHUNK_ELEMENTS = 4 * 1024 * 1024
+
+
+def _reversed_shift_view(right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """A view ``[B, C, H, W, D]`` whose ``[..., x, j]`` is ``right[..., x - (D - 1 - j)]``."""
+    return F.pad(right, (num_disp - 1, 0)).unfold(3, num_disp, 1)
 
 
 def shifted_right_view(right: torch.Tensor, num_disp: int) -> torch.Tensor:
     """A view ``[B, C, H, W, D]`` whose ``[..., x, d]`` is ``right[..., x - d]`` (zero where x < d)."""
-    padded = F.pad(right, (num_disp - 1, 0))
-    return padded.unfold(3, num_disp, 1).flip(-1)
+    return _reversed_shift_view(right, num_disp).flip(-1)
 
 
 def _row_chunks(height: int, elements_per_row: int) -> list[slice]:
+    if torch.compiler.is_exporting():  # one chunk: an exported graph must not depend on the height
+        return [slice(0, height)]
     rows = max(1, min(height, _CHUNK_ELEMENTS // max(1, elements_per_row)))
     return [slice(start, min(start + rows, height)) for start in range(0, height, rows)]
 
@@ -44,12 +53,12 @@ def groupwise_correlation_volume(
     if channels % num_groups:
         raise ValueError(f"{channels} feature channels cannot be split into {num_groups} groups")
     per_group = channels // num_groups
-    shifted = shifted_right_view(right, num_disp)
+    shifted = _reversed_shift_view(right, num_disp)
     out = left.new_empty(batch, num_groups, num_disp, height, width)
     for rows in _row_chunks(height, channels * width * num_disp):
         product = left[:, :, rows, :, None] * shifted[:, :, rows]
         product = product.view(batch, num_groups, per_group, product.shape[2], width, num_disp)
-        out[:, :, :, rows] = product.mean(dim=2).permute(0, 1, 4, 2, 3)
+        out[:, :, :, rows] = product.mean(dim=2).flip(-1).permute(0, 1, 4, 2, 3)
     return out
 
 
