@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from acvstereo.modules import volumes
+from acvstereo.modules.chunking import row_chunks
 from acvstereo.modules.volumes import (
     concat_volume,
     groupwise_correlation_volume,
@@ -50,10 +51,11 @@ def test_groupwise_correlation_in_row_chunks_equals_loop(monkeypatch):
 
 
 def test_row_chunks_are_small_eagerly_and_one_chunk_when_exporting(monkeypatch):
-    eager = volumes._row_chunks(96, volumes._CHUNK_ELEMENTS // 4)
+    eager = row_chunks(96, volumes._CHUNK_ELEMENTS // 4, volumes._CHUNK_ELEMENTS)
     assert len(eager) == 24 and eager[0] == slice(0, 4) and eager[-1] == slice(92, 96)
+    assert row_chunks(5, 10, 3) == [slice(i, i + 1) for i in range(5)]  # at least one row per chunk
     monkeypatch.setattr(torch.compiler, "is_exporting", lambda: True)
-    assert volumes._row_chunks(96, volumes._CHUNK_ELEMENTS // 4) == [slice(0, 96)]
+    assert row_chunks(96, volumes._CHUNK_ELEMENTS // 4, volumes._CHUNK_ELEMENTS) == [slice(0, 96)]
 
 
 def test_groupwise_correlation_rejects_uneven_groups():

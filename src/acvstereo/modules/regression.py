@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..precision import full_precision
+from .chunking import row_chunks
 from .conv_bn import convbn_3d
 
 __all__ = [
@@ -101,11 +102,9 @@ def upsampled_regression(
     depth_taps = linear_upsampling_taps(depth, max_disp, device)
     row_taps = linear_upsampling_taps(height, out_h, device)
     along_w = _blend(cost, 3, linear_upsampling_taps(width, out_w, device))
-    # One chunk while exporting: the graph must not depend on a Python loop over a symbolic size.
-    rows = out_h if torch.compiler.is_exporting() else max(1, _CHUNK_ELEMENTS // (batch * max_disp * out_w))
     disparities, confidences = [], []
-    for start in range(0, out_h, rows):
-        chunk_taps = tuple(t[start:start + rows] for t in row_taps)
+    for rows in row_chunks(out_h, batch * max_disp * out_w, _CHUNK_ELEMENTS):
+        chunk_taps = tuple(t[rows] for t in row_taps)
         volume = _blend(_blend(along_w, 2, chunk_taps), 1, depth_taps)
         probability = F.softmax(volume, dim=1)
         disparity = disparity_regression(probability)

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from .chunking import row_chunks
+
 __all__ = [
     "shifted_right_view",
     "groupwise_correlation_volume",
@@ -35,13 +37,6 @@ def shifted_right_view(right: torch.Tensor, num_disp: int) -> torch.Tensor:
     return _reversed_shift_view(right, num_disp).flip(-1)
 
 
-def _row_chunks(height: int, elements_per_row: int) -> list[slice]:
-    if torch.compiler.is_exporting():  # one chunk: an exported graph must not depend on the height
-        return [slice(0, height)]
-    rows = max(1, min(height, _CHUNK_ELEMENTS // max(1, elements_per_row)))
-    return [slice(start, min(start + rows, height)) for start in range(0, height, rows)]
-
-
 def groupwise_correlation_volume(
     left: torch.Tensor, right: torch.Tensor, num_disp: int, num_groups: int
 ) -> torch.Tensor:
@@ -55,7 +50,7 @@ def groupwise_correlation_volume(
     per_group = channels // num_groups
     shifted = _reversed_shift_view(right, num_disp)
     out = left.new_empty(batch, num_groups, num_disp, height, width)
-    for rows in _row_chunks(height, channels * width * num_disp):
+    for rows in row_chunks(height, channels * width * num_disp, _CHUNK_ELEMENTS):
         product = left[:, :, rows, :, None] * shifted[:, :, rows]
         product = product.view(batch, num_groups, per_group, product.shape[2], width, num_disp)
         out[:, :, :, rows] = product.mean(dim=2).flip(-1).permute(0, 1, 4, 2, 3)
