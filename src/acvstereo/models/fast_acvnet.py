@@ -22,6 +22,7 @@ from torch import nn
 
 from ..modules.basic_conv import BasicConv, Conv2x
 from ..modules.compact_volume import compact_concat_volume
+from ..modules.conv3d import Conv3d
 from ..modules.f2i import FineToImportantSampler, Hypotheses
 from ..modules.feature_mobilenet import FeatureUp, MobileNetV2Features, stem_block
 from ..modules.guided_hourglass import ChannelAttention, GuidedHourglass
@@ -231,7 +232,7 @@ class FastACVNet(_FastACVFamily):
         self.gamma = nn.Parameter(torch.zeros(1))
         self.beta = nn.Parameter(2 * torch.ones(1))
         self.stem_8 = stem_block(48, 48, 32, stride=2)
-        self.patch = nn.Conv3d(12, 12, kernel_size=(1, 3, 3), padding=(0, 1, 1), groups=12, bias=False)
+        self.patch = Conv3d(12, 12, kernel_size=(1, 3, 3), padding=(0, 1, 1), groups=12, bias=False)
         self.corr_feature_att_8 = ChannelAttention(12, self.pyramid_channels[1])
         self.hourglass_att = GuidedHourglass(
             12, self.pyramid_channels, first_level=1, multipliers=(2, 4), refine_head=True

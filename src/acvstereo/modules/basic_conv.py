@@ -9,6 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .conv3d import Conv3d
+
 __all__ = ["BasicConv", "Conv2x"]
 
 _LEAKY_SLOPE = 0.01  # nn.LeakyReLU's default, as released
@@ -34,7 +36,7 @@ class BasicConv(nn.Module):
     ) -> None:
         super().__init__()
         if is_3d:
-            conv_type = nn.ConvTranspose3d if deconv else nn.Conv3d
+            conv_type = nn.ConvTranspose3d if deconv else Conv3d
             norm_type = nn.BatchNorm3d
         else:
             conv_type = nn.ConvTranspose2d if deconv else nn.Conv2d

@@ -9,6 +9,8 @@ import math
 
 from torch import nn
 
+from .conv3d import Conv3d
+
 __all__ = ["convbn", "convbn_3d", "convbn_3d_pair", "deconvbn_3d", "init_gwc_weights"]
 
 
@@ -26,7 +28,7 @@ def convbn(
 
 def convbn_3d(in_channels: int, out_channels: int, kernel_size: int, stride: int, pad: int) -> nn.Sequential:
     """Bias-free ``Conv3d`` + ``BatchNorm3d``."""
-    conv = nn.Conv3d(in_channels, out_channels, kernel_size, stride=stride, padding=pad, bias=False)
+    conv = Conv3d(in_channels, out_channels, kernel_size, stride=stride, padding=pad, bias=False)
     return nn.Sequential(conv, nn.BatchNorm3d(out_channels))
 
 

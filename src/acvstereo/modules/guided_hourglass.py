@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from .basic_conv import BasicConv
+from .conv3d import Conv3d
 from .conv_bn import init_gwc_weights
 
 __all__ = ["ChannelAttention", "GuidedHourglass"]
@@ -99,7 +100,7 @@ class GuidedHourglass(nn.Module):
             self.add_module(self._att_name(j, up=True), ChannelAttention(widths[j], pyramid_channels[first_level + j]))
         if refine_head:
             self.conv1_up_ = _deconv3d(widths[1], in_channels)
-            self.conv_final = nn.Conv3d(in_channels, 1, 3, 1, 1, bias=False)
+            self.conv_final = Conv3d(in_channels, 1, 3, 1, 1, bias=False)
         else:
             self.conv1_up = _deconv3d(widths[1], 1, bn_relu=False)
 

@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..precision import full_precision
+from .conv3d import Conv3d
 from .volumes import shifted_right_view
 
 __all__ = [
@@ -33,7 +34,7 @@ MAPM_LEVELS: tuple[tuple[int, int], ...] = ((8, 1), (16, 2), (16, 3))
 
 def patch_conv(groups: int, dilation: int) -> nn.Conv3d:
     """Per-group learned 3x3 patch weights: bias-free depthwise Conv3d (1,3,3), size-preserving."""
-    return nn.Conv3d(
+    return Conv3d(
         groups, groups, kernel_size=(1, 3, 3), dilation=(1, dilation, dilation),
         padding=(0, dilation, dilation), groups=groups, bias=False,
     )

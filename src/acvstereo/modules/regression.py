@@ -14,6 +14,7 @@ from torch import nn
 
 from ..precision import full_precision
 from .chunking import row_chunks
+from .conv3d import Conv3d
 from .conv_bn import convbn_3d
 
 __all__ = [
@@ -34,7 +35,7 @@ def cost_head(channels: int) -> nn.Sequential:
     """``convbn_3d`` + ReLU + bias-free Conv3d to one channel: ``[B,C,D,H,W]`` → costs ``[B,1,D,H,W]``."""
     return nn.Sequential(
         convbn_3d(channels, channels, 3, 1, 1), nn.ReLU(inplace=True),
-        nn.Conv3d(channels, 1, 3, padding=1, bias=False),
+        Conv3d(channels, 1, 3, padding=1, bias=False),
     )
 
 

@@ -10,6 +10,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .conv3d import Conv3d
+
 __all__ = ["WindowAttention3d", "padding_attention_mask"]
 
 # Additive logit for token pairs that mix padded and real positions (released value).
@@ -61,7 +63,7 @@ class WindowAttention3d(nn.Module):
         self.num_heads = num_heads
         self.scale = (channels // num_heads) ** -0.5
         self.qkv_3d = nn.Linear(channels, channels * 3, bias=True)
-        self.final1x1 = nn.Conv3d(channels, channels, 1)
+        self.final1x1 = Conv3d(channels, channels, 1)
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         batch, channels, depth, height0, width0 = volume.shape

@@ -1,0 +1,105 @@
+"""``Conv3d`` with the stock convolution's exact numbers, faster at single-pair CPU inference.
+
+Two PyTorch dispatch choices cost most of the Fast-ACVNet forward on a CPU at batch 1:
+
+- PyTorch runs its native ``slow_conv3d`` instead of oneDNN whenever ``N·C·D·H ≤ 20480``, a rule
+  written for 2-D inputs that ignores a cost volume's width (a 32×12×48×156 volume falls under it).
+  ``slow_conv3d`` is a column matrix + one GEMM, and it builds the column matrix on one thread. We
+  build the same columns with torch's parallel strided copy and run the same single GEMM: the result
+  is bit-identical and 1.5–3× faster. Splitting the GEMM into cache-sized blocks would be faster
+  again, but the BLAS then partitions the sum differently on small volumes; oneDNN would be fastest
+  but sums in another order. Either moves the released checkpoints' Top-K near-ties off the
+  reference fixtures (measured: ``fast_acvnet`` real-crop parity 0.9979 → 0.988).
+- A depthwise (1, k, k) Conv3d (the ACV patch convolutions) is the same computation as a depthwise
+  Conv2d over the ``C·D`` planes of a free ``[N, C·D, H, W]`` view, which oneDNN runs ~3× faster.
+
+Only inference takes these routes: anything recording gradients keeps the stock path, and so do
+export, scripting and compilation (the graph then holds the standard convolution). The tests check
+bit-identity with ``nn.Conv3d`` on both sides of PyTorch's dispatch rule (``tests/test_conv3d.py``).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ["Conv3d", "stock_uses_slow_conv3d"]
+
+
+def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    if torch.jit.is_scripting() or torch.jit.is_tracing():
+        return False
+    if torch.compiler.is_compiling() or torch.compiler.is_exporting():
+        return False
+    if x.device.type != "cpu" or x.dtype != torch.float32 or x.layout != torch.strided:
+        return False
+    return not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
+
+
+def stock_uses_slow_conv3d(x: torch.Tensor, conv: nn.Conv3d) -> bool:
+    """Whether ``F.conv3d`` would dispatch this fp32 CPU convolution to native ``slow_conv3d``.
+
+    PyTorch 2.x's ``ConvParams::use_mkldnn`` for an undilated, ungrouped convolution at batch 1.
+    """
+    if conv.groups != 1 or any(d != 1 for d in conv.dilation) or x.shape[0] != 1:
+        return False
+    if not (torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled):
+        return True
+    kernel_h, kernel_w = conv.kernel_size[1:]
+    pointwise_single_thread = (
+        all(s == 1 for s in conv.stride) and kernel_h == 1 and kernel_w == 1 and torch.get_num_threads() == 1
+    )
+    large = (kernel_h > 3 and kernel_w > 3) or x.shape[1] * x.shape[2] * x.shape[3] > 20480
+    return pointwise_single_thread or not large
+
+
+class Conv3d(nn.Conv3d):
+    """``nn.Conv3d`` with the same parameters, state-dict keys and numbers, faster at CPU inference."""
+
+    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        routable = (
+            self.padding_mode == "zeros" and not isinstance(self.padding, str)
+            and _inference_route_allowed(x, weight)
+        )
+        if routable and stock_uses_slow_conv3d(x, self):
+            return self._column_gemm(x, weight, bias)
+        if routable and self._is_depthwise_planar():
+            return self._depthwise_planar(x, weight, bias)
+        return super()._conv_forward(x, weight, bias)
+
+    def _output_size(self, x: torch.Tensor) -> list[int]:
+        return [
+            (size + 2 * pad - kernel) // stride + 1
+            for size, pad, kernel, stride in zip(x.shape[2:], self.padding, self.kernel_size, self.stride)
+        ]
+
+    def _column_gemm(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        """``slow_conv3d``'s column matrix, copied in parallel, and its one GEMM over all positions."""
+        pad_d, pad_h, pad_w = self.padding
+        padded = F.pad(x, (pad_w, pad_w, pad_h, pad_h, pad_d, pad_d))
+        out_size = self._output_size(x)
+        _, s_c, s_d, s_h, s_w = padded.stride()
+        columns = padded.as_strided(
+            (x.shape[1], *self.kernel_size, *out_size),
+            (s_c, s_d, s_h, s_w, *(s * step for s, step in zip((s_d, s_h, s_w), self.stride))),
+        ).reshape(weight[0].numel(), -1)
+        matrix = weight.reshape(weight.shape[0], -1)
+        out = torch.mm(matrix, columns) if bias is None else torch.addmm(bias[:, None], matrix, columns)
+        return out.view(1, weight.shape[0], *out_size)
+
+    def _is_depthwise_planar(self) -> bool:
+        return (
+            self.groups == self.in_channels == self.out_channels
+            and self.kernel_size[0] == 1 and self.stride[0] == 1 and self.padding[0] == 0
+        )
+
+    def _depthwise_planar(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        batch, channels, depth, height, width = x.shape
+        planes = x.reshape(batch, channels * depth, height, width)
+        planar_weight = weight[:, :, 0].repeat_interleave(depth, dim=0)
+        planar_bias = None if bias is None else bias.repeat_interleave(depth)
+        out = F.conv2d(
+            planes, planar_weight, planar_bias, self.stride[1:], self.padding[1:], self.dilation[1:],
+            channels * depth,
+        )
+        return out.reshape(batch, channels, depth, *out.shape[-2:])

@@ -1,0 +1,72 @@
+"""The inference routes of ``modules.conv3d.Conv3d`` give ``nn.Conv3d``'s numbers bit for bit."""
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+from torch.profiler import ProfilerActivity, profile
+
+from acvstereo.modules.conv3d import Conv3d, stock_uses_slow_conv3d
+
+# (input shape, Conv3d kwargs): both sides of PyTorch's slow_conv3d / oneDNN rule, strides, a bias,
+# one output channel (a GEMV), pointwise, and the (dilated) depthwise patch convolutions.
+CASES = [
+    ((1, 32, 12, 16, 32), dict(in_channels=32, out_channels=32, kernel_size=3, padding=1)),
+    ((1, 12, 24, 20, 36), dict(in_channels=12, out_channels=1, kernel_size=3, padding=1)),
+    ((1, 24, 12, 24, 78), dict(in_channels=24, out_channels=48, kernel_size=3, stride=2, padding=1)),
+    ((1, 16, 6, 8, 12), dict(in_channels=16, out_channels=16, kernel_size=1, bias=True)),
+    ((1, 7, 5, 9, 11), dict(in_channels=7, out_channels=3, kernel_size=3, padding=1, bias=True)),
+    ((1, 32, 24, 40, 72), dict(in_channels=32, out_channels=16, kernel_size=3, padding=1)),
+    ((2, 8, 6, 8, 12), dict(in_channels=8, out_channels=8, kernel_size=3, padding=1)),
+    ((1, 12, 24, 20, 36), dict(in_channels=12, out_channels=12, kernel_size=(1, 3, 3), padding=(0, 1, 1), groups=12)),
+    ((1, 16, 12, 20, 36), dict(
+        in_channels=16, out_channels=16, kernel_size=(1, 3, 3), padding=(0, 3, 3), dilation=(1, 3, 3), groups=16,
+    )),
+]
+
+
+def _pair(kwargs):
+    kwargs = {"bias": False, **kwargs}
+    torch.manual_seed(0)
+    stock = nn.Conv3d(**kwargs)
+    ours = Conv3d(**kwargs)
+    ours.load_state_dict(stock.state_dict())
+    return stock, ours
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("shape,kwargs", CASES)
+def test_inference_is_bit_identical_to_nn_conv3d(shape, kwargs, threads):
+    torch.set_num_threads(threads)
+    stock, ours = _pair(kwargs)
+    x = torch.randn(shape, generator=torch.Generator().manual_seed(1))
+    with torch.inference_mode():
+        assert torch.equal(ours(x), stock(x))
+
+
+def test_state_dict_keys_match_nn_conv3d():
+    stock, ours = _pair(CASES[3][1])
+    assert ours.state_dict().keys() == stock.state_dict().keys()
+
+
+def test_training_keeps_autograd():
+    stock, ours = _pair(CASES[0][1])
+    x = torch.randn(CASES[0][0], requires_grad=True)
+    ours(x).square().sum().backward()
+    stock(x).square().sum().backward()
+    assert torch.allclose(ours.weight.grad, stock.weight.grad, rtol=1e-4, atol=1e-3)
+
+
+def _stock_ran_slow_conv3d(conv: nn.Conv3d, x: torch.Tensor) -> bool:
+    with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
+        conv(x)
+    return any(event.key == "aten::slow_conv3d_forward" for event in prof.key_averages())
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("shape,kwargs", [case for case in CASES if case[1].get("groups", 1) == 1])
+def test_slow_conv3d_rule_matches_pytorch_dispatch(shape, kwargs, threads):
+    torch.set_num_threads(threads)
+    stock, _ = _pair(kwargs)
+    x = torch.randn(shape)
+    assert stock_uses_slow_conv3d(x, stock) == _stock_ran_slow_conv3d(stock, x)
