@@ -7,7 +7,8 @@ import json
 import pytest
 import torch
 
-from acvstereo.benchmark import format_table, matmul_ceiling, time_forward, write_json
+from acvstereo import precision as precision_module
+from acvstereo.benchmark import _torch_paths, format_table, matmul_ceiling, time_forward, write_json
 from acvstereo.cli import main
 from acvstereo.profiling import STAGE_NAMES
 
@@ -68,9 +69,20 @@ def test_table_marks_failed_paths_and_json_is_atomic(tmp_path):
 
 
 def test_table_names_a_precision_that_fell_back():
-    entry = {"model": "m", "backend": "torch", "precision": "bf16", "precision_run": "fp32", "median_s": 1.0,
+    entry = {"model": "m", "backend": "torch", "precision": "bf16", "precision_run": "fp32-fast", "median_s": 1.0,
              "spread": 0.1, "peak_rss_mb": 10.0, "inference_rss_mb": 5.0, "gflops_per_s": 1.0,
              "speedup_vs_exact": 1.0, "memory_vs_exact": 1.0}
     report = {"size": [64, 64], "threads": 1, "repeats": 1,
               "matmul_ceiling_gflops": {"fp32": 100.0, "bf16": 500.0}, "results": [entry]}
-    assert "| torch fp32 (bf16 asked: no fast path here) |" in format_table(report)
+    assert "| torch fp32-fast (bf16 asked: no fast path here) |" in format_table(report)
+    report["fallbacks"] = {"bf16": "fp32-fast"}
+    assert "bf16 runs as fp32-fast on this machine" in format_table(report)
+
+
+def test_a_precision_falling_back_to_a_listed_one_is_not_rerun(monkeypatch):
+    monkeypatch.setattr(precision_module, "cpu_supports_bf16", lambda: False)
+    paths, fallbacks = _torch_paths(["fp32-fast", "bf16"])
+    assert paths == [("fp32", "torch"), ("fp32-fast", "torch")] and fallbacks == {"bf16": "fp32-fast"}
+    monkeypatch.setattr(precision_module, "cpu_supports_bf16", lambda: True)
+    paths, fallbacks = _torch_paths(["fp32", "fp32-fast", "bf16"])
+    assert [p for p, _ in paths] == ["fp32", "fp32-fast", "bf16"] and fallbacks == {}

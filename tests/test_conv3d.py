@@ -70,3 +70,17 @@ def test_slow_conv3d_rule_matches_pytorch_dispatch(shape, kwargs, threads):
     stock, _ = _pair(kwargs)
     x = torch.randn(shape)
     assert stock_uses_slow_conv3d(x, stock) == _stock_ran_slow_conv3d(stock, x)
+
+
+@pytest.mark.parametrize("shape,kwargs", [CASES[0], CASES[5], CASES[7]])
+def test_channels_last_inputs_always_run_in_onednn(shape, kwargs):
+    stock, ours = _pair(kwargs)
+    stock.to(memory_format=torch.channels_last_3d)
+    ours.to(memory_format=torch.channels_last_3d)
+    x = torch.randn(shape).contiguous(memory_format=torch.channels_last_3d)
+    with torch.inference_mode():
+        expected = stock(x)
+        torch.testing.assert_close(ours(x), expected, rtol=1e-5, atol=1e-5)
+        if not stock_uses_slow_conv3d(x, stock):  # the stock path is oneDNN too: the same kernel
+            assert torch.equal(ours(x), expected)
+    assert not _stock_ran_slow_conv3d(ours, x)

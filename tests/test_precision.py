@@ -13,6 +13,7 @@ from acvstereo.precision import autocast, cpu_supports_bf16, full_precision, pre
 
 def test_fp32_and_cuda_precisions_resolve_unchanged():
     assert resolve_precision("fp32") == "fp32"
+    assert resolve_precision("fp32-fast") == "fp32-fast"
     assert resolve_precision("bf16", "cuda") == "bf16"
     assert resolve_precision("fp16", "cuda:0") == "fp16"
 
@@ -24,14 +25,14 @@ def test_unknown_precision_is_a_value_error():
 
 def test_bf16_without_hardware_support_falls_back_with_one_warning(monkeypatch):
     monkeypatch.setattr(precision_module, "cpu_supports_bf16", lambda: False)
-    with pytest.warns(RuntimeWarning, match="running fp32") as caught:
-        assert resolve_precision("bf16", "cpu") == "fp32"
+    with pytest.warns(RuntimeWarning, match="running fp32-fast") as caught:
+        assert resolve_precision("bf16", "cpu") == "fp32-fast"
     assert len(caught) == 1 and "\n" not in str(caught[0].message)
 
 
-def test_fp16_on_cpu_falls_back_to_fp32():
+def test_fp16_on_cpu_falls_back_to_fp32_fast():
     with pytest.warns(RuntimeWarning, match="fp16"):
-        assert resolve_precision("fp16", "cpu") == "fp32"
+        assert resolve_precision("fp16", "cpu") == "fp32-fast"
 
 
 def test_cpu_support_is_read_from_cpuinfo_flags(monkeypatch, tmp_path):
@@ -75,7 +76,8 @@ def test_full_precision_runs_in_float32_under_autocast():
     assert plain.dtype == torch.float32
 
 
-def test_prepare_model_puts_3d_convs_in_channels_last_for_reduced_precision():
+@pytest.mark.parametrize("precision", ["fp32-fast", "bf16"])
+def test_prepare_model_puts_3d_convs_in_channels_last_for_fast_paths(precision):
     def build():
         torch.manual_seed(0)
         return nn.Sequential(nn.Conv3d(2, 4, 3, padding=1), nn.ConvTranspose3d(4, 2, 2, stride=2))
@@ -83,7 +85,7 @@ def test_prepare_model_puts_3d_convs_in_channels_last_for_reduced_precision():
     volume = torch.randn(1, 2, 4, 6, 6)
     untouched = prepare_model(build(), "fp32")
     assert untouched[0].weight.is_contiguous()
-    fast = prepare_model(build(), "bf16")
+    fast = prepare_model(build(), precision)
     assert fast[0].weight.is_contiguous(memory_format=torch.channels_last_3d)
     assert fast[1].weight.is_contiguous(memory_format=torch.channels_last_3d)
     seen = []
@@ -134,3 +136,22 @@ def test_bf16_path_is_deterministic_and_close_to_fp32(reference_dir, name, case_
     print(f"{name}/{case_name}: bf16 within 1 px of fp32 on {within:.2%} of pixels, EPE {error:.2f} px "
           f"(fp32 with bf16-rounded weights: EPE {rounding_error:.2f} px)")
     assert error <= 2 * rounding_error + 1.0
+
+
+# ------------------------------------------------------------------------ fp32-fast on real crops
+# fp32 arithmetic in oneDNN's channels-last kernels: each convolution moves by ~1e-5 relative, which
+# flips a few F2I Top-K near-ties (measured: 0.99-1.0 of pixels within 1 px of the reference).
+@pytest.mark.parametrize("name, case_name", [
+    ("fast_acvnet", "real_160x288"), ("fast_acvnet_plus", "real_160x288"), ("acvnet", "real_96x208"),
+])
+def test_fp32_fast_path_is_deterministic_and_within_1px_of_the_reference(reference_dir, name, case_name):
+    case = torch.load(reference_dir / "fixtures" / f"{name}_cases.pt", weights_only=True)["cases"][case_name]
+    checkpoint = str(reference_dir / "fixtures" / f"{name}.ckpt")
+    fast = prepare_model(create_model(name, checkpoint=checkpoint).eval(), "fp32-fast")
+    with torch.inference_mode():
+        first = fast(case["left"], case["right"])[0]
+        second = fast(case["left"], case["right"])[0]
+    assert torch.equal(first, second)
+    within = ((first - case["eval_out"][0]).abs() <= 1.0).float().mean().item()
+    print(f"{name}/{case_name}: fp32-fast within 1 px of the reference on {within:.2%} of pixels")
+    assert within >= 0.99

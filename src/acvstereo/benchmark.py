@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -133,9 +134,10 @@ def run_benchmark(
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ValueError(f"unknown backend(s) {', '.join(sorted(unknown))}; choose from {', '.join(BACKENDS)}")
-    paths = [("fp32", "torch")] + [(p, "torch") for p in precisions if p != "fp32" and "torch" in backends]
+    paths, fallbacks = _torch_paths(precisions if "torch" in backends else ())
     paths += [("fp32", "onnxruntime")] if "onnxruntime" in backends else []
     report: dict[str, Any] = {
+        "fallbacks": fallbacks,
         "size": [height, width], "threads": threads, "repeats": repeats, "cpu": _cpu_name(),
         "matmul_ceiling_gflops": {"fp32": matmul_ceiling(torch.float32, threads),
                                   "bf16": matmul_ceiling(torch.bfloat16, threads)},
@@ -164,6 +166,25 @@ def run_benchmark(
                     entry["memory_vs_exact"] = entry["peak_rss_mb"] / exact["peak_rss_mb"]
                 report["results"].append(entry)
     return report
+
+
+def _torch_paths(precisions) -> tuple[list[tuple[str, str]], dict[str, str]]:
+    """The torch paths to run, exact fp32 first: a precision that falls back to one already listed
+    on this machine (bf16 -> fp32-fast without native bf16) is reported as a fallback, not rerun."""
+    from .precision import resolve_precision
+
+    paths, runs, fallbacks = [], set(), {}
+    for precision in ["fp32", *precisions]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ran = resolve_precision(precision)
+        if ran in runs:
+            if ran != precision:
+                fallbacks[precision] = ran
+            continue
+        runs.add(ran)
+        paths.append((precision, "torch"))
+    return paths, fallbacks
 
 
 def _cpu_name() -> str:
@@ -200,6 +221,8 @@ def format_table(report: dict[str, Any]) -> str:
             f"{entry['peak_rss_mb']:.0f} ({entry['inference_rss_mb']:.0f}) | {entry['gflops_per_s']:.0f} | {entry['speedup_vs_exact']:.2f}x | "
             f"{entry['memory_vs_exact']:.2f}x | {stage_text} |"
         )
+    lines += [f"\n{asked} runs as {ran} on this machine (no fast {asked} here): not run twice."
+              for asked, ran in report.get("fallbacks", {}).items()]
     return "\n".join(lines)
 
 

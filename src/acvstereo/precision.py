@@ -1,11 +1,14 @@
-"""Numerical precision of inference: the exact fp32 path and the fast reduced-precision paths.
+"""Numerical precision of inference: the exact fp32 path and the fast paths.
 
-``fp32`` (default) reproduces the released numbers. ``bf16`` runs convolutions, linear layers and
-attention under ``torch.autocast`` in bfloat16 with 3D volumes in ``channels_last_3d`` (oneDNN's fast
-layout on CPUs with AMX / AVX-512-BF16, and on CUDA); ``fp16`` is the CUDA-only variant.
+``fp32`` (default) reproduces the released numbers. ``fp32-fast`` keeps fp32 arithmetic but puts every
+3D volume in ``channels_last_3d`` and runs its convolutions in oneDNN (1.3–1.4× faster on a CPU,
+relative differences ~1e-5 from ``fp32``, so a few Top-K near-ties flip). ``bf16`` runs convolutions,
+linear layers and attention under ``torch.autocast`` in bfloat16, in the same layout (oneDNN's fast
+kernels on CPUs with AMX / AVX-512-BF16, and on CUDA); ``fp16`` is the CUDA-only variant.
 Precision-sensitive steps (softmax over disparities, soft-argmin / top-k regression, F2I selection,
 propagation weights) are marked with :func:`full_precision` and always run in float32.
-Where the hardware lacks fast bf16 the request falls back to fp32 with a one-line warning.
+Where the hardware lacks a fast reduced precision the request falls back to ``fp32-fast`` with a
+one-line warning.
 """
 from __future__ import annotations
 
@@ -27,7 +30,10 @@ __all__ = [
     "full_precision",
 ]
 
-PRECISIONS: dict[str, torch.dtype | None] = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+# name -> autocast dtype (None: fp32 arithmetic)
+PRECISIONS: dict[str, torch.dtype | None] = {
+    "fp32": None, "fp32-fast": None, "bf16": torch.bfloat16, "fp16": torch.float16,
+}
 _CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 _VOLUME_CONVS = (nn.Conv3d, nn.ConvTranspose3d)
 
@@ -56,20 +62,21 @@ def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str
     """The precision that will actually run on ``device`` for the requested one.
 
     Unknown names raise ``ValueError``; a reduced precision the device cannot run fast (bf16 on a
-    CPU without AMX/AVX-512-BF16, fp16 on a CPU) falls back to ``"fp32"`` with a warning.
+    CPU without AMX/AVX-512-BF16, fp16 on a CPU) falls back to ``"fp32-fast"`` with a warning.
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     kind = torch.device(device).type
-    if precision == "fp32" or kind == "cuda":
+    if PRECISIONS[precision] is None or kind == "cuda":
         return precision
     if kind == "cpu" and precision == "bf16" and cpu_supports_bf16():
         return precision
     warnings.warn(
         f"precision {precision} has no fast path on this {kind} (needs CUDA, or a CPU with AMX / "
-        f"AVX-512-BF16 for bf16): running fp32", RuntimeWarning, stacklevel=2,
+        f"AVX-512-BF16 for bf16): running fp32-fast (fp32 in oneDNN's channels-last layout)",
+        RuntimeWarning, stacklevel=2,
     )
-    return "fp32"
+    return "fp32-fast"
 
 
 def autocast(precision: str, device: torch.device | str = "cpu") -> contextlib.AbstractContextManager:
@@ -88,10 +95,13 @@ def _channels_last_input(module: nn.Module, inputs: tuple) -> tuple:
 def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     """Put ``model`` in the layout of ``precision`` (in place; returns it).
 
-    For reduced precisions every 3D (transposed) convolution gets ``channels_last_3d`` weights and
-    inputs (oneDNN's blocked bf16 kernels are several times faster in that layout); fp32 is untouched.
+    For the fast paths every 3D (transposed) convolution gets ``channels_last_3d`` weights and
+    inputs (oneDNN's blocked kernels are faster in that layout, bf16 ones several times); exact
+    ``fp32`` is untouched.
     """
-    if PRECISIONS[precision] is None:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "fp32":
         return model
     for module in model.modules():
         if isinstance(module, _VOLUME_CONVS):

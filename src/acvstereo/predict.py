@@ -187,8 +187,9 @@ class StereoMatcher:
         backend: str = "torch",
         onnx_path: str | os.PathLike | None = None,
     ):
-        """``precision``: ``fp32`` (exact, default), ``bf16`` (fast: autocast + channels-last-3d on
-        CPUs with AMX/AVX-512-BF16 and on CUDA; fp32 with a warning elsewhere) or ``fp16`` (CUDA).
+        """``precision``: ``fp32`` (exact, default), ``fp32-fast`` (fp32 in oneDNN's channels-last-3d
+        layout, ~1e-5 relative from exact), ``bf16`` (autocast + channels-last-3d on CPUs with
+        AMX/AVX-512-BF16 and on CUDA; ``fp32-fast`` with a warning elsewhere) or ``fp16`` (CUDA).
         ``backend="onnxruntime"`` runs the graph at ``onnx_path`` (``acvstereo export onnx``) on CPU
         instead of the PyTorch model; the checkpoint is then not read."""
         entry = model_entry(model)  # an unknown name fails before any file is read

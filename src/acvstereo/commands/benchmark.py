@@ -1,4 +1,4 @@
-"""``acvstereo benchmark``: time, memory, stages and GFLOP/s of the exact, bf16 and ONNX paths."""
+"""``acvstereo benchmark``: time, memory, stages and GFLOP/s of the exact, fast and ONNX paths."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +6,7 @@ import argparse
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "benchmark", help="benchmark inference paths (exact fp32, bf16, onnxruntime)",
+        "benchmark", help="benchmark inference paths (exact fp32, fp32-fast, bf16, onnxruntime)",
         description="Time eval forwards of each path in a fresh subprocess (warm-up, median, spread, peak "
                     "RSS, per-stage breakdown, GFLOP/s against a matmul ceiling measured in the same run) "
                     "and report each as a ratio to the exact fp32 path.",
@@ -14,7 +14,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--model", required=True, help="registered model name(s), comma-separated")
     parser.add_argument("--size", default="384x1248", help="input HxW (default 384x1248)")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
-    parser.add_argument("--precision", default="fp32,bf16", help="comma-separated: fp32, bf16, fp16")
+    parser.add_argument("--precision", default="fp32,fp32-fast,bf16",
+                        help="comma-separated: fp32, fp32-fast, bf16, fp16 (exact fp32 always runs)")
     parser.add_argument("--backend", default="torch", help="comma-separated: torch, onnxruntime")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs after one warm-up (default 5)")
     parser.add_argument("--checkpoint", help="weights to load (default: seeded random weights)")

@@ -17,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--model", default=DEFAULT_MODEL, help="registered model name")
     parser.add_argument("--checkpoint", help="weights to use instead of the bundled ones")
     parser.add_argument("--scale", type=float, default=1.0, help="resize the pair first (e.g. 0.5)")
-    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16"))
+    parser.add_argument("--precision", default="fp32", choices=("fp32", "fp32-fast", "bf16"))
     parser.add_argument("--json", type=Path, help="also write the score table as JSON here")
     parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
     parser.set_defaults(func=run)

@@ -42,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     model.add_argument("--checkpoint", help="checkpoint file (default: the bundled weights)")
     model.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, …")
     model.add_argument("--max-disp", default="192", help="maximum disparity (default 192)")
-    model.add_argument("--precision", default="fp32", help="fp32, fp16 or bf16")
+    model.add_argument("--precision", default="fp32", help="fp32 (exact), fp32-fast, bf16 or fp16")
     model.add_argument("--scale", default="1.0", help="resize the pair before matching (e.g. 0.5)")
     outputs = parser.add_argument_group("outputs")
     outputs.add_argument("--pfm", action="store_true", help="disparity as NAME.pfm")

@@ -1,6 +1,6 @@
 """``Conv3d`` with the stock convolution's exact numbers, faster at single-pair CPU inference.
 
-Two PyTorch dispatch choices cost most of the Fast-ACVNet forward on a CPU at batch 1:
+PyTorch's dispatch costs most of the Fast-ACVNet forward on a CPU at batch 1, in three places:
 
 - PyTorch runs its native ``slow_conv3d`` instead of oneDNN whenever ``N·C·D·H ≤ 20480``, a rule
   written for 2-D inputs that ignores a cost volume's width (a 32×12×48×156 volume falls under it).
@@ -10,6 +10,9 @@ Two PyTorch dispatch choices cost most of the Fast-ACVNet forward on a CPU at ba
   again, but the BLAS then partitions the sum differently on small volumes; oneDNN would be fastest
   but sums in another order. Either moves the released checkpoints' Top-K near-ties off the
   reference fixtures (measured: ``fast_acvnet`` real-crop parity 0.9979 → 0.988).
+- In ``channels_last_3d`` (the ``fp32-fast`` precision, ``acvstereo.precision``) the native kernel
+  is slower still, so channels-last inputs always go to oneDNN: not the stock numbers, but the layout
+  was chosen for speed.
 - A depthwise (1, k, k) Conv3d (the ACV patch convolutions) is the same computation as a depthwise
   Conv2d over the ``C·D`` planes of a free ``[N, C·D, H, W]`` view, which oneDNN runs ~3× faster.
 
@@ -33,7 +36,17 @@ def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
         return False
     if x.device.type != "cpu" or x.dtype != torch.float32 or x.layout != torch.strided:
         return False
+    if torch.is_autocast_enabled("cpu"):  # autocast casts inside the stock op only
+        return False
     return not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
+
+
+def _in_channels_last_layout(x: torch.Tensor) -> bool:
+    """A ``channels_last_3d`` input: the model was prepared for oneDNN's layout (``fp32-fast``)."""
+    return (
+        x.is_contiguous(memory_format=torch.channels_last_3d) and not x.is_contiguous()
+        and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
+    )
 
 
 def stock_uses_slow_conv3d(x: torch.Tensor, conv: nn.Conv3d) -> bool:
@@ -54,13 +67,18 @@ def stock_uses_slow_conv3d(x: torch.Tensor, conv: nn.Conv3d) -> bool:
 
 
 class Conv3d(nn.Conv3d):
-    """``nn.Conv3d`` with the same parameters, state-dict keys and numbers, faster at CPU inference."""
+    """``nn.Conv3d`` with the same parameters, state-dict keys and numbers, faster at CPU inference
+    (channels-last inputs: oneDNN's numbers, always)."""
 
     def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
         routable = (
             self.padding_mode == "zeros" and not isinstance(self.padding, str)
             and _inference_route_allowed(x, weight)
         )
+        if routable and _in_channels_last_layout(x):
+            return torch.ops.aten.mkldnn_convolution(
+                x, weight, bias, list(self.padding), list(self.stride), list(self.dilation), self.groups
+            )
         if routable and stock_uses_slow_conv3d(x, self):
             return self._column_gemm(x, weight, bias)
         if routable and self._is_depthwise_planar():
