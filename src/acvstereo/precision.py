@@ -35,7 +35,7 @@ PRECISIONS: dict[str, torch.dtype | None] = {
     "fp32": None, "fp32-fast": None, "bf16": torch.bfloat16, "fp16": torch.float16,
 }
 _CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
-_VOLUME_CONVS = (nn.Conv3d, nn.ConvTranspose3d)
+_CONVS = (nn.Conv2d, nn.ConvTranspose2d, nn.Conv3d, nn.ConvTranspose3d)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -87,25 +87,30 @@ def autocast(precision: str, device: torch.device | str = "cpu") -> contextlib.A
     return torch.autocast(device_type=torch.device(device).type, dtype=dtype)
 
 
+def _channels_last(x: torch.Tensor) -> torch.Tensor:
+    layout = {4: torch.channels_last, 5: torch.channels_last_3d}.get(x.dim())
+    return x if layout is None else x.contiguous(memory_format=layout)
+
+
 def _channels_last_input(module: nn.Module, inputs: tuple) -> tuple:
-    return tuple(x.contiguous(memory_format=torch.channels_last_3d) if torch.is_tensor(x) and x.dim() == 5
-                 else x for x in inputs)
+    return tuple(_channels_last(x) if torch.is_tensor(x) else x for x in inputs)
 
 
 def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     """Put ``model`` in the layout of ``precision`` (in place; returns it).
 
-    For the fast paths every 3D (transposed) convolution gets ``channels_last_3d`` weights and
-    inputs (oneDNN's blocked kernels are faster in that layout, bf16 ones several times); exact
-    ``fp32`` is untouched.
+    For the fast paths every (transposed) 2D and 3D convolution gets channels-last weights and inputs
+    (oneDNN's blocked kernels are faster in that layout: measured on fp32-fast, 1.37x from the 3D
+    convolutions and 1.16x more from the 2D ones on Fast-ACVNet at 384x1248; bf16's several times);
+    exact ``fp32`` is untouched.
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision == "fp32":
         return model
     for module in model.modules():
-        if isinstance(module, _VOLUME_CONVS):
-            module.to(memory_format=torch.channels_last_3d)
+        if isinstance(module, _CONVS):
+            module.weight.data = _channels_last(module.weight.data)
             module.register_forward_pre_hook(_channels_last_input)
     return model
 
