@@ -3,6 +3,9 @@ meets the pass rule; one dynamic graph per model runs at every fixture size and 
 the CLI, StereoMatcher's onnxruntime backend, the torch.export probe and the refusals."""
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -20,22 +23,39 @@ def _cases(reference_dir, name):
     return torch.load(reference_dir / "fixtures" / f"{name}_cases.pt", weights_only=True)["cases"]
 
 
+_EXPORT_SNIPPET = (
+    "import sys; from acvstereo import create_model; from acvstereo.export import export_onnx; "
+    "name, checkpoint, path, height, width = sys.argv[1:]; "
+    "export_onnx(create_model(name, checkpoint=checkpoint).eval(), path, height=int(height), "
+    "width=int(width), dynamic=True)"
+)
+
+
 @pytest.fixture(scope="module")
 def graphs(reference_dir, tmp_path_factory):
-    """Per model: (eager eval model, dynamic ONNX path, session); fast_acvnet_plus via the CLI."""
+    """Per model: (eager eval model, dynamic ONNX path, session). The three graphs are exported in
+    concurrent subprocesses (tracing is mostly one-threaded: this halves the fixture's wall time on
+    2 cores); fast_acvnet_plus through the CLI, whose own random-pair parity check it passes (the
+    other two random-weight models' near-ties on a random pair do not, so they call export_onnx)."""
     folder = tmp_path_factory.mktemp("onnx")
-    built = {}
+    exports = {}
     for name in MODELS:
         checkpoint = str(reference_dir / "fixtures" / f"{name}.ckpt")
-        path = folder / f"{name}.onnx"
         height, width = next(iter(_cases(reference_dir, name).values()))["left"].shape[-2:]
-        model = create_model(name, checkpoint=checkpoint).eval()
+        arguments = [name, checkpoint, str(folder / f"{name}.onnx"), str(height), str(width)]
         if name == "fast_acvnet_plus":
-            argv = ["export", "onnx", name, "--checkpoint", checkpoint, "-o", str(path), "--dynamic",
-                    "--height", str(height), "--width", str(width)]
-            assert main(argv) == 0
+            command = ["-m", "acvstereo", "export", "onnx", name, "--checkpoint", checkpoint, "-o", arguments[2],
+                       "--dynamic", "--height", arguments[3], "--width", arguments[4]]
         else:
-            export_onnx(model, path, height=height, width=width, dynamic=True)
+            command = ["-c", _EXPORT_SNIPPET, *arguments]
+        exports[name] = subprocess.Popen([sys.executable, *command], stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT, text=True)
+    built = {}
+    for name, process in exports.items():
+        output = process.communicate()[0]
+        assert process.returncode == 0, output
+        model = create_model(name, checkpoint=str(reference_dir / "fixtures" / f"{name}.ckpt")).eval()
+        path = folder / f"{name}.onnx"
         built[name] = (model, path, onnx_session(path, threads=2))
     return built
 
