@@ -298,6 +298,18 @@ def test_reduced_precision_runs_under_autocast(checkpoint):
     np.testing.assert_allclose(result.disparity, normalised_red(image / 255.0), atol=2e-2)
 
 
+def test_fp32_fast_stays_within_1px_of_the_exact_path_with_the_bundled_weights():
+    from acvstereo.data.synthetic import SyntheticStereo
+
+    left, right, _, _ = SyntheticStereo(1, size=(64, 128), seed=3, max_disp=32)[0]
+    left, right = (image.permute(1, 2, 0).numpy() for image in (left, right))
+    exact = StereoMatcher().predict(left, right).disparity
+    fast_matcher = StereoMatcher(precision="fp32-fast")
+    assert fast_matcher.precision == "fp32-fast"
+    fast = fast_matcher.predict(left, right).disparity
+    assert fast.shape == exact.shape and np.mean(np.abs(fast - exact) <= 1.0) >= 0.99
+
+
 # ----------------------------------------------------------------------------- Prediction helpers
 
 def test_prediction_helpers_use_geometry():
