@@ -1,8 +1,8 @@
 """Numerical precision of inference: the exact fp32 path and the fast paths.
 
-``fp32`` (default) reproduces the released numbers. ``fp32-fast`` keeps fp32 arithmetic but puts every
-3D volume in ``channels_last_3d`` and runs its convolutions in oneDNN (1.3–1.4× faster on a CPU,
-relative differences ~1e-5 from ``fp32``, so a few Top-K near-ties flip). ``bf16`` runs convolutions,
+``fp32`` (default) reproduces the released numbers. ``fp32-fast`` keeps fp32 arithmetic but runs every
+convolution in channels-last layout, the 3D ones always in oneDNN (1.2–1.9× faster on a 2-core CPU,
+docs/benchmarks.md; relative differences ~1e-5 from ``fp32``, so a few Top-K near-ties flip). ``bf16`` runs convolutions,
 linear layers and attention under ``torch.autocast`` in bfloat16, in the same layout (oneDNN's fast
 kernels on CPUs with AMX / AVX-512-BF16, and on CUDA); ``fp16`` is the CUDA-only variant.
 Precision-sensitive steps (softmax over disparities, soft-argmin / top-k regression, F2I selection,
@@ -58,14 +58,18 @@ def cpu_supports_bf16() -> bool:
     return bool(_cpuinfo_flags() & set(_CPU_BF16_FLAGS))
 
 
+def _check_name(precision: str) -> None:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+
+
 def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str:
     """The precision that will actually run on ``device`` for the requested one.
 
     Unknown names raise ``ValueError``; a reduced precision the device cannot run fast (bf16 on a
     CPU without AMX/AVX-512-BF16, fp16 on a CPU) falls back to ``"fp32-fast"`` with a warning.
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    _check_name(precision)
     kind = torch.device(device).type
     if PRECISIONS[precision] is None or kind == "cuda":
         return precision
@@ -104,8 +108,7 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     convolutions and 1.16x more from the 2D ones on Fast-ACVNet at 384x1248; bf16's several times);
     exact ``fp32`` is untouched.
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    _check_name(precision)
     if precision == "fp32":
         return model
     for module in model.modules():

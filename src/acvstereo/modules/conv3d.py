@@ -14,7 +14,7 @@ PyTorch's dispatch costs most of the Fast-ACVNet forward on a CPU at batch 1, in
   is slower still, so channels-last inputs always go to oneDNN: not the stock numbers, but the layout
   was chosen for speed.
 - A depthwise (1, k, k) Conv3d (the ACV patch convolutions) is the same computation as a depthwise
-  Conv2d over the ``C·D`` planes of a free ``[N, C·D, H, W]`` view, which oneDNN runs ~3× faster.
+  Conv2d over the ``C·D`` planes of a free ``[N, C·D, H, W]`` view, which oneDNN runs 2–3× faster.
 
 Only inference takes these routes: anything recording gradients keeps the stock path, and so do
 export, scripting and compilation (the graph then holds the standard convolution). The tests check
