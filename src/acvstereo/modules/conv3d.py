@@ -41,11 +41,14 @@ def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
     return not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
 
 
+def _onednn_enabled() -> bool:
+    return torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
+
+
 def _in_channels_last_layout(x: torch.Tensor) -> bool:
     """A ``channels_last_3d`` input: the model was prepared for oneDNN's layout (``fp32-fast``)."""
     return (
-        x.is_contiguous(memory_format=torch.channels_last_3d) and not x.is_contiguous()
-        and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
+        x.is_contiguous(memory_format=torch.channels_last_3d) and not x.is_contiguous() and _onednn_enabled()
     )
 
 
@@ -56,7 +59,7 @@ def stock_uses_slow_conv3d(x: torch.Tensor, conv: nn.Conv3d) -> bool:
     """
     if conv.groups != 1 or any(d != 1 for d in conv.dilation) or x.shape[0] != 1:
         return False
-    if not (torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled):
+    if not _onednn_enabled():
         return True
     kernel_h, kernel_w = conv.kernel_size[1:]
     pointwise_single_thread = (
