@@ -6,10 +6,11 @@ import torch
 from torch import nn
 from torch.profiler import ProfilerActivity, profile
 
-from acvstereo.modules.conv3d import Conv3d, stock_uses_slow_conv3d
+from acvstereo.modules.conv3d import _MIN_CHUNK_COLUMNS, Conv3d, _depth_groups, stock_uses_slow_conv3d
 
 # (input shape, Conv3d kwargs): both sides of PyTorch's slow_conv3d / oneDNN rule, strides, a bias,
-# one output channel (a GEMV), pointwise, and the (dilated) depthwise patch convolutions.
+# one output channel (a GEMV), pointwise, outputs large enough for the GEMM in depth groups (with
+# a short last group merged, with a stride), and the (dilated) depthwise patch convolutions.
 CASES = [
     ((1, 32, 12, 16, 32), dict(in_channels=32, out_channels=32, kernel_size=3, padding=1)),
     ((1, 12, 24, 20, 36), dict(in_channels=12, out_channels=1, kernel_size=3, padding=1)),
@@ -18,6 +19,9 @@ CASES = [
     ((1, 7, 5, 9, 11), dict(in_channels=7, out_channels=3, kernel_size=3, padding=1, bias=True)),
     ((1, 32, 24, 40, 72), dict(in_channels=32, out_channels=16, kernel_size=3, padding=1)),
     ((2, 8, 6, 8, 12), dict(in_channels=8, out_channels=8, kernel_size=3, padding=1)),
+    ((1, 8, 10, 40, 72), dict(in_channels=8, out_channels=16, kernel_size=3, padding=1, bias=True)),
+    ((1, 8, 7, 40, 72), dict(in_channels=8, out_channels=1, kernel_size=3, padding=1)),
+    ((1, 4, 32, 64, 96), dict(in_channels=4, out_channels=8, kernel_size=3, stride=2, padding=1)),
     ((1, 12, 24, 20, 36), dict(in_channels=12, out_channels=12, kernel_size=(1, 3, 3), padding=(0, 1, 1), groups=12)),
     ((1, 16, 12, 20, 36), dict(
         in_channels=16, out_channels=16, kernel_size=(1, 3, 3), padding=(0, 3, 3), dilation=(1, 3, 3), groups=16,
@@ -42,6 +46,13 @@ def test_inference_is_bit_identical_to_nn_conv3d(shape, kwargs, threads):
     x = torch.randn(shape, generator=torch.Generator().manual_seed(1))
     with torch.inference_mode():
         assert torch.equal(ours(x), stock(x))
+
+
+@pytest.mark.parametrize("depth,plane", [(10, 2880), (7, 2880), (16, 1536), (12, 7488), (3, 100), (1, 50000)])
+def test_depth_groups_cover_the_output_in_large_enough_gemms(depth, plane):
+    groups = _depth_groups(depth, plane)
+    assert [start for start, _ in groups] == [0] + [stop for _, stop in groups[:-1]] and groups[-1][1] == depth
+    assert len(groups) == 1 or all((stop - start) * plane >= _MIN_CHUNK_COLUMNS for start, stop in groups)
 
 
 def test_state_dict_keys_match_nn_conv3d():
@@ -72,7 +83,7 @@ def test_slow_conv3d_rule_matches_pytorch_dispatch(shape, kwargs, threads):
     assert stock_uses_slow_conv3d(x, stock) == _stock_ran_slow_conv3d(stock, x)
 
 
-@pytest.mark.parametrize("shape,kwargs", [CASES[0], CASES[5], CASES[7]])
+@pytest.mark.parametrize("shape,kwargs", [CASES[0], CASES[5], CASES[-2]])
 def test_channels_last_inputs_always_run_in_onednn(shape, kwargs):
     stock, ours = _pair(kwargs)
     stock.to(memory_format=torch.channels_last_3d)

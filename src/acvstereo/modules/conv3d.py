@@ -4,12 +4,13 @@ PyTorch's dispatch costs most of the Fast-ACVNet forward on a CPU at batch 1, in
 
 - PyTorch runs its native ``slow_conv3d`` instead of oneDNN whenever ``N·C·D·H ≤ 20480``, a rule
   written for 2-D inputs that ignores a cost volume's width (a 32×12×48×156 volume falls under it).
-  ``slow_conv3d`` is a column matrix + one GEMM, and it builds the column matrix on one thread. We
-  build the same columns with torch's parallel strided copy and run the same single GEMM: the result
-  is bit-identical and 1.5–3× faster. Splitting the GEMM into cache-sized blocks would be faster
-  again, but the BLAS then partitions the sum differently on small volumes; oneDNN would be fastest
-  but sums in another order. Either moves the released checkpoints' Top-K near-ties off the
-  reference fixtures (measured: ``fast_acvnet`` real-crop parity 0.9979 → 0.988).
+  ``slow_conv3d`` is a column matrix + one GEMM, and it builds the column matrix (27× the input) on
+  one thread in freshly faulted memory. We build the same columns with torch's parallel strided
+  copy, a few output depth planes at a time into one reused buffer, and run the GEMM on those
+  columns: the result is bit-identical and 2–4× faster. Blocks under ~8k columns would be faster
+  still, but the BLAS then partitions the sum differently; oneDNN would be fastest but sums in
+  another order. Either moves the released checkpoints' Top-K near-ties off the reference fixtures
+  (measured: ``fast_acvnet`` real-crop parity 0.9979 → 0.988).
 - In ``channels_last_3d`` (the ``fp32-fast`` precision, ``acvstereo.precision``) the native kernel
   is slower still, so channels-last inputs always go to oneDNN: not the stock numbers, but the layout
   was chosen for speed.
@@ -27,6 +28,18 @@ import torch.nn.functional as F
 from torch import nn
 
 __all__ = ["Conv3d", "stock_uses_slow_conv3d"]
+
+
+_MIN_CHUNK_COLUMNS = 8192
+
+
+def _depth_groups(depth: int, plane: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` output depth planes per GEMM: each ≥ ``_MIN_CHUNK_COLUMNS`` positions."""
+    per_group = max(1, -(-_MIN_CHUNK_COLUMNS // plane))
+    starts = list(range(0, depth, per_group))
+    if len(starts) > 1 and (depth - starts[-1]) * plane < _MIN_CHUNK_COLUMNS:
+        starts.pop()  # a short last group joins the one before it
+    return list(zip(starts, starts[1:] + [depth]))
 
 
 def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
@@ -95,18 +108,38 @@ class Conv3d(nn.Conv3d):
         ]
 
     def _column_gemm(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-        """``slow_conv3d``'s column matrix, copied in parallel, and its one GEMM over all positions."""
+        """``slow_conv3d``'s column matrix, copied in parallel, and its GEMM over the output positions.
+
+        Large outputs take the GEMM in groups of output depth planes, each of at least
+        ``_MIN_CHUNK_COLUMNS`` positions, through one reused column buffer: the whole column matrix
+        (27× the input) is never materialised, and fresh memory is slow to fault in. Splitting a
+        GEMM's columns leaves each output's sum over the kernel window in the same order; under
+        ~8k columns the BLAS may split that sum between threads instead, hence the floor.
+        """
         pad_d, pad_h, pad_w = self.padding
         padded = F.pad(x, (pad_w, pad_w, pad_h, pad_h, pad_d, pad_d))
         out_size = self._output_size(x)
         _, s_c, s_d, s_h, s_w = padded.stride()
-        columns = padded.as_strided(
-            (x.shape[1], *self.kernel_size, *out_size),
-            (s_c, s_d, s_h, s_w, *(s * step for s, step in zip((s_d, s_h, s_w), self.stride))),
-        ).reshape(weight[0].numel(), -1)
+        window_strides = (s_c, s_d, s_h, s_w)
+        position_strides = tuple(s * step for s, step in zip((s_d, s_h, s_w), self.stride))
         matrix = weight.reshape(weight.shape[0], -1)
-        out = torch.mm(matrix, columns) if bias is None else torch.addmm(bias[:, None], matrix, columns)
-        return out.view(1, weight.shape[0], *out_size)
+        out = x.new_empty(1, weight.shape[0], *out_size)
+        plane = out_size[1] * out_size[2]
+        groups = _depth_groups(out_size[0], plane)
+        buffer = x.new_empty(matrix.shape[1] * max(stop - start for start, stop in groups) * plane)
+        for start, stop in groups:
+            window = padded.as_strided(
+                (x.shape[1], *self.kernel_size, stop - start, *out_size[1:]),
+                (*window_strides, *position_strides),
+                padded.storage_offset() + start * position_strides[0],
+            )
+            columns = buffer[: window.numel()].view(window.shape).copy_(window).view(matrix.shape[1], -1)
+            target = out.view(weight.shape[0], -1)[:, start * plane : stop * plane]
+            if bias is None:
+                torch.mm(matrix, columns, out=target)
+            else:
+                torch.addmm(bias[:, None], matrix, columns, out=target)
+        return out
 
     def _is_depthwise_planar(self) -> bool:
         return (
