@@ -1,4 +1,8 @@
 """acvstereo: Attention Concatenation Volume stereo matching."""
+from .hugepages import request_torch_hugepages
+
+request_torch_hugepages()  # must precede torch's first allocation (acvstereo.hugepages)
+
 from .checkpoint import CheckpointError, detect_architecture, load_checkpoint, save_checkpoint
 from .registry import create_model, list_models
 
