@@ -3,6 +3,7 @@ the table, the timing helper, the ceiling and the refusals."""
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 import torch
@@ -21,6 +22,7 @@ def test_benchmark_command_writes_the_report(tmp_path, capsys):
     report = json.loads(target.read_text())
     assert report["size"] == [64, 64] and report["threads"] == 1 and report["repeats"] == 1
     assert set(report["matmul_ceiling_gflops"]) == {"fp32", "bf16"}
+    assert report["torch_hugepages"] is (os.environ.get("THP_MEM_ALLOC_ENABLE") == "1")
     paths = [(r["precision"], r["backend"]) for r in report["results"]]
     assert paths == [("fp32", "torch"), ("bf16", "torch")]
     for entry in report["results"]:

@@ -24,6 +24,8 @@ from typing import Any
 
 import torch
 
+from .hugepages import THP_VARIABLE
+
 __all__ = ["BACKENDS", "matmul_ceiling", "time_forward", "measure", "run_benchmark", "format_table", "write_json"]
 
 BACKENDS = ("torch", "onnxruntime")
@@ -139,6 +141,8 @@ def run_benchmark(
     report: dict[str, Any] = {
         "fallbacks": fallbacks,
         "size": [height, width], "threads": threads, "repeats": repeats, "cpu": _cpu_name(),
+        # The subprocesses inherit this process's environment (acvstereo.hugepages).
+        "torch_hugepages": os.environ.get(THP_VARIABLE) == "1",
         "matmul_ceiling_gflops": {"fp32": matmul_ceiling(torch.float32, threads),
                                   "bf16": matmul_ceiling(torch.bfloat16, threads)},
         "results": [],
@@ -200,7 +204,8 @@ def format_table(report: dict[str, Any]) -> str:
     ceiling = report["matmul_ceiling_gflops"]
     lines = [
         f"{report['size'][0]}x{report['size'][1]}, {report['threads']} threads, median of "
-        f"{report['repeats']}; matmul ceiling fp32 {ceiling['fp32']:.0f} / bf16 {ceiling['bf16']:.0f} GFLOP/s",
+        f"{report['repeats']}; matmul ceiling fp32 {ceiling['fp32']:.0f} / bf16 {ceiling['bf16']:.0f} GFLOP/s"
+        f"{'; torch huge pages on' if report.get('torch_hugepages') else ''}",
         "",
         "| model | path | median s | spread | peak RSS MB (inference) | GFLOP/s | speed-up | memory | stages ms (feat/cost/agg/pred) |",
         "|---|---|---|---|---|---|---|---|---|",
