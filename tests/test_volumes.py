@@ -50,12 +50,30 @@ def test_groupwise_correlation_in_row_chunks_equals_loop(monkeypatch):
     torch.testing.assert_close(groupwise_correlation_volume(left, right, 6, 8), _loop_gwc(left, right, 6, 8))
 
 
-def test_row_chunks_are_small_eagerly_and_one_chunk_when_exporting(monkeypatch):
+def test_row_chunks_are_small_and_one_chunk_for_a_symbolic_height():
     eager = row_chunks(96, volumes._CHUNK_ELEMENTS // 4, volumes._CHUNK_ELEMENTS)
     assert len(eager) == 24 and eager[0] == slice(0, 4) and eager[-1] == slice(92, 96)
     assert row_chunks(5, 10, 3) == [slice(i, i + 1) for i in range(5)]  # at least one row per chunk
+    counts = []
+
+    class Rows(torch.nn.Module):
+        def forward(self, x):
+            chunks = row_chunks(x.shape[0], 10, 30)
+            counts.append(len(chunks))
+            return torch.cat([x[rows] * 2 for rows in chunks])
+
+    x = torch.randn(8, 10)
+    torch.export.export(Rows(), (x,), strict=False)  # static: the chunks unroll
+    torch.export.export(Rows(), (x,), dynamic_shapes={"x": {0: torch.export.Dim("rows", min=2)}}, strict=False)
+    assert counts == [3, 1]
+
+
+@pytest.mark.parametrize("num_disp", [6, 14])  # 14 > the width: the last planes are all zero
+def test_groupwise_correlation_per_disparity_when_exporting(monkeypatch, num_disp):
     monkeypatch.setattr(torch.compiler, "is_exporting", lambda: True)
-    assert row_chunks(96, volumes._CHUNK_ELEMENTS // 4, volumes._CHUNK_ELEMENTS) == [slice(0, 96)]
+    left, right = _features()
+    expected = _loop_gwc(left, right, num_disp, 8)
+    assert torch.equal(groupwise_correlation_volume(left, right, num_disp, 8), expected)
 
 
 def test_groupwise_correlation_rejects_uneven_groups():

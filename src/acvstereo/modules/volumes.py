@@ -48,6 +48,8 @@ def groupwise_correlation_volume(
     if channels % num_groups:
         raise ValueError(f"{channels} feature channels cannot be split into {num_groups} groups")
     per_group = channels // num_groups
+    if torch.compiler.is_exporting():
+        return _groupwise_per_disparity(left, right, num_disp, num_groups)
     shifted = _reversed_shift_view(right, num_disp)
     out = left.new_empty(batch, num_groups, num_disp, height, width)
     for rows in row_chunks(height, channels * width * num_disp, _CHUNK_ELEMENTS):
@@ -55,6 +57,23 @@ def groupwise_correlation_volume(
         product = product.view(batch, num_groups, per_group, product.shape[2], width, num_disp)
         out[:, :, :, rows] = product.mean(dim=2).flip(-1).permute(0, 1, 4, 2, 3)
     return out
+
+
+def _groupwise_per_disparity(left: torch.Tensor, right: torch.Tensor, num_disp: int, num_groups: int) -> torch.Tensor:
+    """The same volume, one disparity at a time (the released loop), for exported graphs.
+
+    A graph cannot loop over a symbolic height, and the whole-volume product is 8× the volume
+    (1.8 GB for ACVNet at 384×1248); ``num_disp`` is fixed, so this loop unrolls into the graph and
+    holds one disparity's product at a time.
+    """
+    batch, channels, height, width = left.shape
+    padded = F.pad(right, (num_disp - 1, 0))  # right(x - d) = padded[x + num_disp - 1 - d], zero for x < d
+    planes = []
+    for d in range(num_disp):
+        start = num_disp - 1 - d
+        product = left * padded[..., start : start + width]
+        planes.append(product.view(batch, num_groups, channels // num_groups, height, width).mean(dim=2))
+    return torch.stack(planes, dim=2)
 
 
 def l2_normalize_groups(features: torch.Tensor, num_groups: int, eps: float = 1e-5) -> torch.Tensor:
