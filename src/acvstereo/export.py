@@ -5,7 +5,9 @@ The exported graph is the eval model with confidence: inputs ``left``/``right`` 
 the ``torch.export``-based ONNX exporter (opset 18: ``GridSample``, ``TopK`` for sort,
 ``GatherElements``); the TorchScript exporter cannot export ``Tensor.unfold`` over a padded input,
 which the cost volumes use. With ``dynamic=True`` batch, height and width are symbolic (height and
-width must stay multiples of the model's ``input_multiple``).
+width must stay multiples of the model's ``input_multiple``); such a graph cannot loop over row
+chunks, so it holds ACVNet's full-resolution probability volume at once, which a static-size graph
+does not (``modules.chunking``).
 """
 from __future__ import annotations
 
