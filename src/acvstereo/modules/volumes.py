@@ -7,7 +7,8 @@ holds ``right(x - d)`` for every d. The group-wise correlation takes its product
 loop) and on the unflipped view (a negative stride defeats vectorisation), flipping the reduced
 result instead.
 The arithmetic per element is the reference's (product, then mean over the group), so the numbers are
-the same.
+the same. Exported graphs build the group-wise correlation one disparity at a time instead (a graph
+holds no row loop over a symbolic height, and the whole-volume product would be 8× the volume).
 """
 from __future__ import annotations
 
