@@ -124,6 +124,7 @@ class Conv3d(nn.Conv3d):
         position_strides = tuple(s * step for s, step in zip((s_d, s_h, s_w), self.stride))
         matrix = weight.reshape(weight.shape[0], -1)
         out = x.new_empty(1, weight.shape[0], *out_size)
+        out_matrix = out.view(weight.shape[0], -1)
         plane = out_size[1] * out_size[2]
         groups = _depth_groups(out_size[0], plane)
         buffer = x.new_empty(matrix.shape[1] * max(stop - start for start, stop in groups) * plane)
@@ -134,7 +135,7 @@ class Conv3d(nn.Conv3d):
                 padded.storage_offset() + start * position_strides[0],
             )
             columns = buffer[: window.numel()].view(window.shape).copy_(window).view(matrix.shape[1], -1)
-            target = out.view(weight.shape[0], -1)[:, start * plane : stop * plane]
+            target = out_matrix[:, start * plane : stop * plane]
             if bias is None:
                 torch.mm(matrix, columns, out=target)
             else:
