@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
-# Reproduce the bundled weights: train Fast-ACVNet on the synthetic generator (resumable: run it again
-# after an interruption and it continues from last.ckpt), then export weights + model card.
-# Extra arguments go to `acvstereo train`, e.g. on a GPU (data is generated where it runs):
-#   scripts/train_bundled_weights.sh --set device=cuda --set amp=bf16 --set batch_size=32
+# Train (or continue) the bundled Fast-ACVNet weights with the shipped recipe `bundled_fast_acvnet`,
+# then export the best weights so far and the model card.
+#   - resumable: with runs/bundled_fast_acvnet/last.ckpt present it continues (--resume auto);
+#   - without a run folder it warm-starts from the committed weights (init_checkpoint: bundled) with
+#     a fresh optimiser;
+#   - TRAIN_ONLY=1 skips the export (for a background run that is exported later).
+# Extra arguments go to `acvstereo train`, e.g. on a GPU:
+#   scripts/train_bundled_weights.sh --set device=cuda --set batch_size=16 --set 'train_data.0.crop=[256,512]'
 set -euo pipefail
 cd "$(dirname "$0")/.."
 make setup
 run=runs/bundled_fast_acvnet
-if [ -f "$run/last.ckpt" ]; then resume=(--resume auto); else resume=(); fi
-.venv/bin/acvstereo train --config bundled_fast_acvnet --out "$run" "${resume[@]}" "$@"
-.venv/bin/python scripts/export_bundled_weights.py "$run"
+.venv/bin/python -c "from acvstereo.demo import save_motorcycle_folder; save_motorcycle_folder('runs/monitor/motorcycle')"
+.venv/bin/acvstereo train --config bundled_fast_acvnet --out "$run" --resume auto "$@"
+if [ "${TRAIN_ONLY:-0}" != 1 ]; then .venv/bin/python scripts/export_bundled_weights.py "$run"; fi

@@ -22,7 +22,7 @@ from .io import write_pfm, write_png_rgb
 from .predict import DEFAULT_MODEL, StereoMatcher
 from .visualize import colorize, colorize_confidence, error_map, side_by_side
 
-__all__ = ["DemoScores", "load_motorcycle", "sgbm_disparity", "fill_from_left", "score", "run_demo"]
+__all__ = ["DemoScores", "load_motorcycle", "save_motorcycle_folder", "sgbm_disparity", "fill_from_left", "score", "run_demo"]
 
 OUTPUT_FILES = ("disparity.pfm", "disparity.png", "confidence.png", "error.png", "sgbm.png", "figure.png")
 _MARKER = ".acvstereo-demo"
@@ -51,6 +51,19 @@ def load_motorcycle(scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndar
         right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
         disparity = cv2.resize(disparity, size, interpolation=cv2.INTER_NEAREST) * np.float32(scale)
     return left, right, disparity
+
+
+def save_motorcycle_folder(root: str | Path) -> Path:
+    """Write the demo pair as a ``StereoFolder`` (``left/``, ``right/``, ``disp/`` PFM) under ``root``,
+    for monitoring a training run on it (evaluation only: it must never be trained on)."""
+    root = Path(root)
+    left, right, disparity = load_motorcycle()
+    for folder, image in (("left", left), ("right", right)):
+        (root / folder).mkdir(parents=True, exist_ok=True)
+        write_png_rgb(root / folder / "motorcycle.png", image)
+    (root / "disp").mkdir(parents=True, exist_ok=True)
+    write_pfm(root / "disp" / "motorcycle.pfm", disparity)
+    return root
 
 
 def fill_from_left(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:

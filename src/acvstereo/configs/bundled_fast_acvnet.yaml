@@ -1,39 +1,56 @@
-# The recipe of the weights bundled in acvstereo/weights/fast_acvnet.safetensors.
-# Fast-ACVNet trained ONLY on the built-in synthetic generator (no real images, no download), on a
-# 2-core CPU (AVX-512 without AMX / AVX-512-BF16: bf16 autocast would be emulated there and measured
-# 1.4x slower than fp32, 5.5 vs 4.0 s/step, so this run is fp32). Reference schedule shape:
-# attention-only stage, then complete.
-# Reproduce:  scripts/train_bundled_weights.sh   (resumable: run it again to continue)
+# The recipe of the weights bundled in acvstereo/weights/fast_acvnet.safetensors: fine-tuning on real
+# scenes mixed with synthetic ones, warm-started from the committed weights (init_checkpoint: bundled),
+# which came from the synthetic pre-training (attention-only stage, then complete; model card).
+# Real data: ../shared/data/real_train (33 Middlebury / ETH3D pairs, licences in the model card) minus
+# the fixed validation scenes below; the demo's Motorcycle pair is monitored (val_data) and never
+# trained on. amp: auto = bf16 autocast + channels-last where bf16 is native (AMX / CUDA), else fp32.
+# Reproduce / continue:  scripts/train_bundled_weights.sh   (resumable: --resume auto)
 model: fast_acvnet
 max_disp: 192
 batch_size: 4
-seed: 2026
-device: cpu
-amp: none
+seed: 2027
+device: auto
+amp: auto
 grad_clip: 10.0
 num_workers: 1
+init_checkpoint: bundled
 train_data:
+  - name: folder
+    root: ../shared/data/real_train
+    weight: 0.75
+    scale: [0.8, 1.25]
+    crop: [256, 384]
+    pad_if_smaller: true
+    vflip_p: 0.2
+    camera_jitter: 1.0
+    options:
+      exclude: &real_val [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom,
+                          mb2014Q_Recycle]
   - name: synthetic
-    crop: [128, 256]
-    photometric: false
-    occlusion_p: 0.0
-    options: {n: 1000000, size: [160, 288], max_disp: 96, seed: 0, n_objects: [6, 16], n_thin: [1, 4], low_texture_p: 0.1}
+    weight: 0.25
+    crop: [256, 384]
+    camera_jitter: 0.5
+    options: {n: 100000, size: [288, 416], max_disp: 128, seed: 0, photometric: false, n_objects: [6, 16],
+              n_thin: [1, 4], low_texture_p: 0.1}
 val_data:
-  name: synthetic
-  options: {n: 24, size: [160, 288], max_disp: 96, seed: 999, low_texture_p: 0.1}
-steps_per_epoch: 50
+  - name: folder
+    label: real
+    root: ../shared/data/real_train
+    options: {names: *real_val}
+  - name: folder
+    label: motorcycle
+    root: runs/monitor/motorcycle
+  - name: synthetic
+    label: synthetic
+    options: {n: 16, size: [256, 384], max_disp: 128, seed: 999, photometric: false, low_texture_p: 0.1}
+steps_per_epoch: 250
 stages:
-  - name: attention
-    epochs: 2
-    lr: 0.001
-    attention_only: true
-    loss_weights: [1.0, 0.3]
-  - name: full
-    epochs: 12
-    lr: 0.001
-    lr_milestones: [9, 11]
+  - name: finetune
+    epochs: 400
+    lr: 0.0005
+    lr_milestones: [120, 200, 280]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
-save_every_steps: 25
+save_every_steps: 100
 log_every_steps: 10
 out_dir: runs/bundled_fast_acvnet

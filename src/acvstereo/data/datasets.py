@@ -327,12 +327,17 @@ class ETH3D(StereoDataset):
 
 class StereoFolder(StereoDataset):
     """Users' data as ``<root>/left/``, ``<root>/right/`` and optional ``<root>/disp/`` folders,
-    matched by file name without extension (disparity as .pfm, KITTI .png or .npy)."""
+    matched by file name without extension (disparity as .pfm, KITTI .png or .npy).
+
+    ``names`` keeps only those frames (e.g. a validation list), ``exclude`` drops them (the training
+    rest); a name that is not in the folder is an error, so a typo cannot leak a scene into training.
+    """
 
     def __init__(self, root: PathLike, left: str = "left", right: str = "right", disparity: str = "disp",
+                 names: Sequence[str] | None = None, exclude: Sequence[str] = (),
                  transform: Transform | None = None) -> None:
         root = _existing_root(root, "stereo folder")
-        lefts = _files_by_stem(root / left, IMAGE_EXTENSIONS)
+        lefts = _select_names(_files_by_stem(root / left, IMAGE_EXTENSIONS), names, exclude, root / left)
         rights = _files_by_stem(root / right, IMAGE_EXTENSIONS)
         disparities = _files_by_stem(root / disparity, DISPARITY_EXTENSIONS) if (root / disparity).is_dir() else None
         _require_matches(lefts, rights, root / right, "right image")
@@ -342,6 +347,15 @@ class StereoFolder(StereoDataset):
                    for stem, path in sorted(lefts.items())]
         expected = f"images in {left}/ and {right}/ matched by name (optional {disparity}/)"
         super().__init__(_require_samples(samples, root, expected), transform)
+
+
+def _select_names(files: dict[str, Path], names: Sequence[str] | None, exclude: Sequence[str],
+                  folder: Path) -> dict[str, Path]:
+    unknown = sorted((set(names or ()) | set(exclude)) - set(files))
+    if unknown:
+        raise InputError(f"{len(unknown)} frame name(s) not found in {folder}: {', '.join(unknown[:5])}")
+    keep = set(files) if names is None else set(names)
+    return {stem: path for stem, path in files.items() if stem in keep and stem not in set(exclude)}
 
 
 def _files_by_stem(folder: Path, extensions: Sequence[str]) -> dict[str, Path]:

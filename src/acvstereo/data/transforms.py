@@ -7,6 +7,7 @@ torch's global generator, which ``DataLoader`` seeds differently in every worker
 """
 from __future__ import annotations
 
+import math
 from typing import Callable, Sequence
 
 import torch
@@ -24,6 +25,9 @@ __all__ = [
     "PadTopRight",
     "PadToMultiple",
     "AsymmetricPhotometric",
+    "CameraJitter",
+    "RandomScale",
+    "RandomVerticalFlip",
     "RightOcclusion",
     "Normalize",
 ]
@@ -56,10 +60,16 @@ class Compose:
 # ----------------------------------------------------------------------------- crops
 
 class _Crop:
-    """Crop all four maps to ``height × width`` at the origin chosen by :meth:`origin`."""
+    """Crop all four maps to ``height × width`` at the origin chosen by :meth:`origin`.
 
-    def __init__(self, height: int, width: int) -> None:
+    A sample smaller than the crop is an error, unless ``pad_if_smaller``: then it is first padded on
+    the bottom and right (images 0, disparity 0, valid False) so that mixed-size real data can share
+    one crop size; the padding carries no ground truth, so the loss ignores it.
+    """
+
+    def __init__(self, height: int, width: int, pad_if_smaller: bool = False) -> None:
         self.height, self.width = int(height), int(width)
+        self.pad_if_smaller = pad_if_smaller
 
     def origin(self, height: int, width: int) -> tuple[int, int]:
         raise NotImplementedError
@@ -67,7 +77,13 @@ class _Crop:
     def __call__(self, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor) -> Sample:
         height, width = left.shape[-2:]
         if height < self.height or width < self.width:
-            raise InputError(f"cannot crop {self.height}x{self.width} (HxW) from a {height}x{width} sample")
+            if not self.pad_if_smaller:
+                raise InputError(f"cannot crop {self.height}x{self.width} (HxW) from a {height}x{width} "
+                                 f"sample (pad_if_smaller pads such samples)")
+            pad = (0, max(self.width - width, 0), 0, max(self.height - height, 0))
+            left, right = (F.pad(image, pad) for image in (left, right))
+            disparity, valid = F.pad(disparity, pad, value=0.0), F.pad(valid, pad, value=False)
+            height, width = left.shape[-2:]
         top, start = self.origin(height, width)
         rows, cols = slice(top, top + self.height), slice(start, start + self.width)
         return left[..., rows, cols], right[..., rows, cols], disparity[..., rows, cols], valid[..., rows, cols]
@@ -81,8 +97,8 @@ class RandomCrop(_Crop):
     """
 
     def __init__(self, height: int, width: int, kitti_rule: bool = False,
-                 generator: torch.Generator | None = None) -> None:
-        super().__init__(height, width)
+                 generator: torch.Generator | None = None, pad_if_smaller: bool = False) -> None:
+        super().__init__(height, width, pad_if_smaller)
         self.kitti_rule = kitti_rule
         self.generator = generator
 
@@ -107,6 +123,56 @@ class BottomRightCrop(_Crop):
 
     def origin(self, height: int, width: int) -> tuple[int, int]:
         return height - self.height, width - self.width
+
+
+class RandomScale:
+    """Resize the sample by a factor drawn log-uniformly from ``scale`` (disparities scale with it).
+
+    Images are resized bilinearly (antialiased when shrinking). Disparity is resampled as a
+    valid-weighted bilinear average, so unknown pixels never leak into known ones; a resampled pixel
+    stays valid only where all its sources were valid. Apply before the crop.
+    """
+
+    def __init__(self, scale: tuple[float, float] = (0.8, 1.25), generator: torch.Generator | None = None) -> None:
+        low, high = float(scale[0]), float(scale[1])
+        if not 0 < low <= high:
+            raise InputError(f"scale range must be 0 < low <= high, got {scale}")
+        self.log_range = (math.log(low), math.log(high))
+        self.generator = generator
+
+    def __call__(self, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor) -> Sample:
+        factor = math.exp(_uniform(*self.log_range, self.generator))
+        height, width = left.shape[-2:]
+        size = (max(round(height * factor), 1), max(round(width * factor), 1))
+        if size == (height, width):
+            return left, right, disparity, valid
+        left, right = (F.interpolate(image[None], size=size, mode="bilinear", align_corners=False,
+                                     antialias=factor < 1)[0].clamp(0, 1) for image in (left, right))
+        weight = valid.float()
+        known = torch.where(valid, disparity, torch.zeros_like(disparity))
+        sums = F.interpolate(torch.stack([known * weight, weight])[None], size=size, mode="bilinear",
+                             align_corners=False)[0]
+        new_valid = sums[1] > 1 - 1e-4
+        scale_x = size[1] / width
+        new_disparity = torch.where(new_valid, sums[0] / sums[1].clamp_min(1e-6) * scale_x,
+                                    torch.zeros_like(sums[0]))
+        return left, right, new_disparity, new_valid
+
+
+class RandomVerticalFlip:
+    """Flip both views and the disparity upside down with probability ``p``.
+
+    Rectified rows stay paired, so the geometry is unchanged (a horizontal flip would not be: it turns
+    the left view into a right one).
+    """
+
+    def __init__(self, p: float = 0.5, generator: torch.Generator | None = None) -> None:
+        self.p, self.generator = p, generator
+
+    def __call__(self, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor) -> Sample:
+        if _uniform(0.0, 1.0, self.generator) >= self.p:
+            return left, right, disparity, valid
+        return left.flip(-2), right.flip(-2), disparity.flip(-2), valid.flip(-2)
 
 
 # ----------------------------------------------------------------------------- padding
@@ -193,6 +259,42 @@ class AsymmetricPhotometric:
 
     def __call__(self, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor) -> Sample:
         return self._jitter(left), self._jitter(right), disparity, valid
+
+
+class CameraJitter:
+    """Mild colour changes as two cameras of one rig differ: a shared change of both views
+    (brightness, contrast, gamma, saturation, per-channel gain) and a much smaller independent one
+    per view (brightness and per-channel gain within ``asymmetry``), then sensor noise. RGB images.
+
+    ``strength`` scales the shared ranges (brightness 1 ± 0.3·s, contrast and gamma 1 ± 0.2·s,
+    saturation 1 ± 0.3·s, channel gains 1 ± 0.05·s). Images in [0, 1] (before :class:`Normalize`).
+    """
+
+    def __init__(self, strength: float = 1.0, asymmetry: float = 0.03, noise: float = 0.01,
+                 generator: torch.Generator | None = None) -> None:
+        self.strength, self.asymmetry, self.noise = strength, asymmetry, noise
+        self.generator = generator
+
+    def _around_one(self, spread: float) -> float:
+        return _uniform(1 - spread, 1 + spread, self.generator)
+
+    def _gains(self, spread: float) -> torch.Tensor:
+        return torch.tensor([self._around_one(spread) for _ in range(3)]).view(3, 1, 1)
+
+    def __call__(self, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor) -> Sample:
+        s = self.strength
+        brightness, contrast = self._around_one(0.3 * s), self._around_one(0.2 * s)
+        gamma, saturation = self._around_one(0.2 * s), self._around_one(0.3 * s)
+        gains = self._gains(0.05 * s)
+        views = []
+        for image in (left, right):
+            image = TF.adjust_saturation(image, saturation) * gains * self._gains(self.asymmetry)
+            image = TF.adjust_contrast(image.clamp(0, 1), contrast)
+            image = (image * brightness * self._around_one(self.asymmetry)).clamp(0, 1) ** gamma
+            if self.noise > 0:
+                image = image + self.noise * torch.randn(image.shape, generator=self.generator)
+            views.append(image.clamp(0, 1))
+        return views[0], views[1], disparity, valid
 
 
 class RightOcclusion:

@@ -33,13 +33,16 @@ __all__ = [
     "load_config",
     "validate_config",
     "config_to_dict",
+    "val_label",
+    "init_checkpoint_path",
 ]
 
 CROP_MODES = ("random", "center", "bottom_right")
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-AMP_MODES = ("none", "bf16", "fp16")
+AMP_MODES = ("none", "auto", "bf16", "fp16")
 DEVICES = ("auto", "cpu", "cuda")
 SYNTHETIC = "synthetic"
+BUNDLED = "bundled"
 
 class ConfigError(AcvStereoError, ValueError):
     """A training configuration that cannot be used (the message names the key)."""
@@ -50,7 +53,13 @@ class DataConfig:
     """A dataset: ``synthetic`` (the built-in generator) or a name known to ``acvstereo.data``,
     with its sample transforms (crop, augmentation; ImageNet normalisation is always last).
 
-    ``options`` go to the dataset's constructor (e.g. ``n``/``size`` for ``synthetic``).
+    ``options`` go to the dataset's constructor (e.g. ``n``/``size`` for ``synthetic``, ``names`` /
+    ``exclude`` for ``folder``). Augmentation, in the order applied: ``scale`` (log-uniform resize
+    range, disparities scaled with it), the crop (``pad_if_smaller`` pads samples smaller than it),
+    ``vflip_p`` (both views upside down), ``camera_jitter`` (strength of mild shared colour changes),
+    ``photometric`` (the released strong asymmetric jitter), ``occlusion_p``.
+    ``weight`` (training data): the share of training samples drawn from this dataset; give it to
+    every training dataset or to none (none: concatenated). ``label`` names a validation set in logs.
     """
 
     name: str = SYNTHETIC
@@ -59,8 +68,14 @@ class DataConfig:
     crop: list[int] | None = None
     crop_mode: str = "random"
     kitti_crop_rule: bool = False
+    pad_if_smaller: bool = False
+    scale: list[float] | None = None
+    vflip_p: float = 0.0
+    camera_jitter: float = 0.0
     photometric: bool = False
     occlusion_p: float = 0.0
+    weight: float | None = None
+    label: str | None = None
     options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -81,21 +96,22 @@ class StageConfig:
 @dataclass
 class TrainConfig:
     """Everything a training run needs. ``batch_size`` is the global batch (split over processes);
-    ``train_data`` lists datasets that are concatenated (a single mapping is a list of one)."""
+    ``train_data`` lists datasets that are concatenated or, with weights, mixed (a single mapping is
+    a list of one); ``val_data`` lists validation sets (the first one selects ``best.ckpt``)."""
 
     model: str
     stages: list[StageConfig]
     train_data: list[DataConfig] = field(default_factory=lambda: [DataConfig()])
     max_disp: int = 192
     model_options: dict[str, Any] = field(default_factory=dict)
-    val_data: DataConfig | None = None
+    val_data: list[DataConfig] | None = None
     batch_size: int = 4
     num_workers: int = 0
     steps_per_epoch: int | None = None
     val_max_samples: int | None = None
     seed: int = 0
     device: str = "auto"
-    amp: str = "none"
+    amp: str = "none"  # "auto": bf16 where native (CUDA, AMX / AVX-512-BF16), else fp32
     grad_clip: float | None = None
     sync_bn: bool = False
     freeze_bn: bool = False
@@ -307,10 +323,18 @@ def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainCo
         _check_stage(config, stage, f"stages.{index}")
     for index, data in enumerate(config.train_data):
         _check_data(data, f"train_data.{index}", check_paths)
-    if config.val_data is not None:
-        _check_data(config.val_data, "val_data", check_paths)
-    if check_paths and config.init_checkpoint and not Path(config.init_checkpoint).is_file():
-        raise ConfigError(f"init_checkpoint not found: {config.init_checkpoint}")
+    _check_weights(config.train_data)
+    for index, data in enumerate(config.val_data or ()):
+        _check_data(data, f"val_data.{index}", check_paths)
+    labels = [val_label(data, i) for i, data in enumerate(config.val_data or ())]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"val_data labels must differ, got {labels}")
+    if check_paths and config.init_checkpoint:
+        init = init_checkpoint_path(config)
+        if not init.is_file():
+            raise ConfigError(f"init_checkpoint not found: {init}"
+                              + (f" (no weights are bundled for {config.model!r})"
+                                 if config.init_checkpoint == BUNDLED else ""))
     return config
 
 
@@ -401,9 +425,45 @@ def _check_stage(config: TrainConfig, stage: StageConfig, where: str) -> None:
         )
 
 
+def init_checkpoint_path(config: TrainConfig) -> Path | None:
+    """The start weights ``init_checkpoint`` names: a path, or ``bundled`` for the package's own
+    weights of ``config.model`` (a warm start from what was last committed)."""
+    if not config.init_checkpoint:
+        return None
+    if config.init_checkpoint == BUNDLED:
+        from ..predict import bundled_checkpoint
+
+        return bundled_checkpoint(config.model)
+    return Path(config.init_checkpoint)
+
+
+def val_label(data: DataConfig, index: int) -> str:
+    """The log prefix of validation set ``index``: ``val`` for the first, ``val_<label>`` for others."""
+    if index == 0:
+        return "val"
+    return f"val_{data.label or index}"
+
+
+def _check_weights(datasets: list[DataConfig]) -> None:
+    weights = [data.weight for data in datasets]
+    if all(w is None for w in weights):
+        return
+    if any(w is None for w in weights):
+        raise ConfigError("train_data: give a weight to every dataset or to none "
+                          f"(got {['-' if w is None else w for w in weights]})")
+    if any(w <= 0 for w in weights):
+        raise ConfigError(f"train_data weights must be > 0, got {weights}")
+
+
 def _check_data(data: DataConfig, where: str, check_paths: bool) -> None:
     if data.crop is not None and (len(data.crop) != 2 or min(data.crop) < 1):
         raise ConfigError(f"{where}.crop must be [height, width] (positive), got {data.crop}")
+    if data.scale is not None and (len(data.scale) != 2 or not 0 < data.scale[0] <= data.scale[1]):
+        raise ConfigError(f"{where}.scale must be [low, high] with 0 < low <= high, got {data.scale}")
+    if not 0 <= data.vflip_p <= 1:
+        raise ConfigError(f"{where}.vflip_p must be a probability in [0, 1], got {data.vflip_p}")
+    if data.camera_jitter < 0:
+        raise ConfigError(f"{where}.camera_jitter must be >= 0 (0: off), got {data.camera_jitter}")
     if data.crop_mode not in CROP_MODES:
         raise ConfigError(f"{where}.crop_mode must be one of {', '.join(CROP_MODES)}, got "
                           f"{data.crop_mode!r}{_suggest(data.crop_mode, CROP_MODES)}")

@@ -16,7 +16,8 @@ from torch.utils.data import ConcatDataset, Dataset
 
 from .config import SYNTHETIC, DataConfig
 
-__all__ = ["build_transform", "build_dataset", "build_training_set", "as_sample", "SeededSamples", "isolated_rng"]
+__all__ = ["build_transform", "build_dataset", "build_training_set", "MixedDataset", "as_sample", "SeededSamples",
+           "isolated_rng"]
 
 
 def build_transform(data: DataConfig) -> Callable:
@@ -27,13 +28,20 @@ def build_transform(data: DataConfig) -> Callable:
     from ..data import transforms
 
     steps: list[Callable] = []
+    if data.scale is not None:
+        steps.append(transforms.RandomScale(tuple(data.scale)))
     if data.crop is not None:
         height, width = data.crop
         if data.crop_mode == "random":
-            steps.append(transforms.RandomCrop(height, width, kitti_rule=data.kitti_crop_rule))
+            steps.append(transforms.RandomCrop(height, width, kitti_rule=data.kitti_crop_rule,
+                                               pad_if_smaller=data.pad_if_smaller))
         else:
             crop = transforms.CenterCrop if data.crop_mode == "center" else transforms.BottomRightCrop
-            steps.append(crop(height, width))
+            steps.append(crop(height, width, pad_if_smaller=data.pad_if_smaller))
+    if data.vflip_p > 0:
+        steps.append(transforms.RandomVerticalFlip(p=data.vflip_p))
+    if data.camera_jitter > 0:
+        steps.append(transforms.CameraJitter(strength=data.camera_jitter))
     if data.photometric:
         steps.append(transforms.AsymmetricPhotometric())
     if data.occlusion_p > 0:
@@ -55,10 +63,47 @@ def build_dataset(data: DataConfig) -> Dataset:
     return create_dataset(data.name, data.root, data.split, **options)
 
 
-def build_training_set(datasets: Sequence[DataConfig]) -> Dataset:
-    """The configured training datasets, concatenated (e.g. KITTI 2012 + 2015 for fine-tuning)."""
+def build_training_set(datasets: Sequence[DataConfig], seed: int = 0) -> Dataset:
+    """The configured training datasets: mixed by their ``weight`` where given (see
+    :class:`MixedDataset`), else concatenated (e.g. KITTI 2012 + 2015 for fine-tuning)."""
     built = [build_dataset(data) for data in datasets]
+    if datasets[0].weight is not None:
+        return MixedDataset(built, [data.weight for data in datasets], seed=seed)
     return built[0] if len(built) == 1 else ConcatDataset(built)
+
+
+class MixedDataset(Dataset):
+    """Datasets mixed at chosen ratios: item ``i`` is a sample of dataset ``k`` drawn with probability
+    ``weights[k] / sum(weights)``, and a uniformly drawn sample of it, both fixed functions of
+    ``(seed, i)``. Its length is the datasets' total, so a small real set mixed with a large synthetic
+    one is revisited often (each visit with its own augmentation) and the large one is not exhausted.
+    """
+
+    def __init__(self, datasets: Sequence[Dataset], weights: Sequence[float], seed: int = 0) -> None:
+        if len(datasets) != len(weights) or not datasets:
+            raise ValueError(f"MixedDataset needs one weight per dataset, got {len(datasets)} datasets "
+                             f"and {len(weights)} weights")
+        if any(len(d) == 0 for d in datasets) or any(w <= 0 for w in weights):
+            raise ValueError("MixedDataset needs non-empty datasets and positive weights")
+        self.datasets = list(datasets)
+        total = float(sum(weights))
+        self.probabilities = np.array([w / total for w in weights])
+        self.seed = seed
+
+    def __len__(self) -> int:
+        return sum(len(d) for d in self.datasets)
+
+    def source(self, index: int) -> tuple[int, int]:
+        """``(dataset, sample)`` that item ``index`` is."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for a mix of {len(self)} items")
+        rng = np.random.default_rng([self.seed, int(index)])
+        which = int(rng.choice(len(self.datasets), p=self.probabilities))
+        return which, int(rng.integers(len(self.datasets[which])))
+
+    def __getitem__(self, index: int) -> Any:
+        which, sample = self.source(index)
+        return self.datasets[which][sample]
 
 
 def as_sample(item: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -37,12 +37,16 @@ def _fmt(value: float, spec: str) -> str:
 def format_epoch_summary(
     stage: str, epoch: int, epochs: int, step: int, train: Mapping[str, float],
     val: Mapping[str, float] | None, lr: float, seconds: float,
+    others: Mapping[str, Mapping[str, float]] | None = None,
 ) -> str:
-    """The one-line epoch summary, e.g. ``[full] epoch 3/64 step 300 loss 1.23 EPE 2.1 ...``."""
+    """The one-line epoch summary, e.g. ``[full] epoch 3/64 step 300 loss 1.23 EPE 2.1 ...``;
+    further validation sets (``others``: label -> metrics) add their EPE and bad-2."""
     line = (f"[{stage}] epoch {epoch}/{epochs} step {step} loss {_fmt(train.get('loss'), '.4f')} "
             f"EPE {_fmt(train.get('epe'), '.3f')} lr {lr:.2e}")
     if val:
         line += f" | val EPE {_fmt(val.get('epe'), '.3f')} D1 {_fmt(val.get('d1'), '.2f')}%"
+    for label, metrics in (others or {}).items():
+        line += f" | {label} EPE {_fmt(metrics.get('epe'), '.3f')} bad2 {_fmt(metrics.get('thres2'), '.2f')}%"
     return f"{line} | {seconds:.1f} s"
 
 

@@ -9,6 +9,7 @@ a resumed run continues the uninterrupted run's curve exactly.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import random
 import time
@@ -27,7 +28,8 @@ from .. import metrics
 from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from ..models._checks import padded_size
 from ..registry import create_model
-from .config import StageConfig, TrainConfig, config_to_dict, validate_config
+from ..precision import cpu_supports_bf16, prepare_model
+from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label, validate_config
 from .data import SeededSamples, as_sample, build_dataset, build_training_set
 from .distributed import (
     DistributedContext,
@@ -43,7 +45,7 @@ from .distributed import (
 from .losses import default_loss_weights, multi_output_loss
 from .observe import RunLog, disparity_panels, format_epoch_summary
 
-__all__ = ["Progress", "Trainer", "lr_at_epoch", "find_resume_checkpoint", "run_training"]
+__all__ = ["Progress", "Trainer", "lr_at_epoch", "find_resume_checkpoint", "training_precision", "run_training"]
 
 LAST = "last.ckpt"
 BEST = "best.ckpt"
@@ -60,6 +62,23 @@ class Progress:
     global_step: int = 0
     best_epe: float = math.inf
     weights_stage: int = -1  # the stage whose training produced the weights (-1: none yet)
+
+
+def training_precision(amp: str, device: torch.device) -> tuple[str, bool, str]:
+    """``(amp, channels_last, description)`` that a run with config ``amp`` uses on ``device``.
+
+    ``auto`` is bf16 where bf16 is computed natively (CUDA, or a CPU with AMX / AVX-512-BF16) and fp32
+    elsewhere. Reduced precisions run in the channels-last layout, whose oneDNN kernels are the fast
+    ones (what ``prepare_model(..., "bf16")`` does for inference); an explicit ``bf16`` on a CPU
+    without native bf16 is emulated (slower than fp32; the config check warns).
+    """
+    native = device.type == "cuda" or cpu_supports_bf16()
+    if amp == "auto":
+        amp = "bf16" if native else "none"
+    if amp == "none":
+        return amp, False, f"fp32 on {device.type}" + ("" if native else " (no native bf16 here)")
+    kind = "native" if native else "emulated"
+    return amp, True, f"{amp} autocast ({kind}) + channels-last on {device.type}"
 
 
 def lr_at_epoch(stage: StageConfig, epoch: int) -> float:
@@ -145,14 +164,16 @@ class Trainer:
             raise ValueError(f"batch_size {config.batch_size} is not divisible by the "
                              f"{context.world_size} processes")
         self.rank_batch = config.batch_size // context.world_size
-        dataset = train_set if train_set is not None else build_training_set(config.train_data)
+        self.amp, self.channels_last, self.precision_note = training_precision(config.amp, self.device)
+        dataset = train_set if train_set is not None else build_training_set(config.train_data, config.seed)
         self.train_set = SeededSamples(dataset, config.seed)
         if len(self.train_set) < config.batch_size:
             raise ValueError(f"the training set has {len(self.train_set)} samples, fewer than one "
                              f"batch of {config.batch_size}")
-        if val_set is None and config.val_data is not None:
-            val_set = build_dataset(config.val_data)
-        self.val_set = val_set
+        if val_set is not None:
+            self.val_sets = [("val", val_set)]
+        else:
+            self.val_sets = [(val_label(data, i), build_dataset(data)) for i, data in enumerate(config.val_data or ())]
         self.sampler = ResumableDistributedSampler(
             self.train_set, num_replicas=context.world_size, rank=context.rank, shuffle=True,
             seed=config.seed)
@@ -199,6 +220,7 @@ class Trainer:
         barrier(self.context)
         purge = self.progress.global_step if resume is not None else None
         self.log = RunLog(self.out_dir, self.context.is_main, purge_step=purge)
+        self.log.line(f"training precision: {self.precision_note}")
 
     def _check_fresh_out_dir(self) -> None:
         taken = [name for name in (LAST, "config.yaml") if (self.out_dir / name).exists()]
@@ -225,6 +247,8 @@ class Trainer:
         model = create_model(self.config.model, max_disp=self.config.max_disp,
                              attention_only=stage.attention_only, freeze_attention=stage.freeze_attention,
                              **self.config.model_options).to(self.device)
+        if self.channels_last:
+            prepare_model(model, "bf16")
         resuming = self.resume_state is not None and self.progress.weights_stage >= 0
         same_stage = resuming and self.progress.weights_stage == stage_index
         if resuming:
@@ -232,7 +256,7 @@ class Trainer:
         elif self.carried_state is not None:
             _load_matching(model, self.carried_state)
         elif self.config.init_checkpoint:
-            load_checkpoint(model, self.config.init_checkpoint, strict=False)
+            load_checkpoint(model, init_checkpoint_path(self.config), strict=False)
         return model, same_stage
 
     # ------------------------------------------------------------------ stages and epochs
@@ -257,12 +281,14 @@ class Trainer:
             started = time.time()
             train_stats = self._train_epoch(stage_index, epoch, train_model, optimizer, scaler, weights)
             self.progress.epoch, self.progress.batch = epoch + 1, 0
-            val = self._maybe_validate(unwrap_model(train_model), epoch, stage.epochs)
+            every_val = self._maybe_validate(unwrap_model(train_model), epoch, stage.epochs)
+            val = every_val.get("val", {})
             last_epoch = epoch + 1 == stage.epochs
             self._epoch_checkpoints(train_model, optimizer, scaler, val, epoch, last_epoch)
             self.log.line(format_epoch_summary(stage.name, epoch + 1, stage.epochs,
                                                self.progress.global_step, train_stats, val,
-                                               lr_at_epoch(stage, epoch), time.time() - started))
+                                               lr_at_epoch(stage, epoch), time.time() - started,
+                                               others={k: v for k, v in every_val.items() if k != "val"}))
         self.carried_state = {k: v.detach().clone() for k, v in unwrap_model(train_model).state_dict().items()}
         return val
 
@@ -308,7 +334,7 @@ class Trainer:
               right: torch.Tensor, gt: torch.Tensor) -> tuple[float, list[float], float]:
         config = self.config
         left, right, gt = (t.to(self.device, non_blocking=True) for t in (left, right, gt))
-        with torch.autocast(self.device.type, dtype=AMP_DTYPES.get(config.amp), enabled=config.amp != "none"):
+        with self._autocast():
             outputs = train_model(left, right)
         outputs = [output.float() for output in outputs]
         loss, terms = multi_output_loss(outputs, gt, weights, config.max_disp)
@@ -335,20 +361,29 @@ class Trainer:
 
     # ------------------------------------------------------------------ validation
 
-    def _maybe_validate(self, model: nn.Module, epoch: int, epochs: int) -> dict[str, float]:
-        due = (epoch + 1) % self.config.val_every_epochs == 0 or epoch + 1 == epochs
-        if self.val_set is None or not due:
-            return {}
-        return self.validate(model)
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        return torch.autocast(self.device.type, dtype=AMP_DTYPES.get(self.amp), enabled=self.amp != "none")
 
-    def validate(self, model: nn.Module) -> dict[str, float]:
-        """Per-image mean EPE/D1/thresN over the validation set (shared across processes)."""
+    def _maybe_validate(self, model: nn.Module, epoch: int, epochs: int) -> dict[str, dict[str, float]]:
+        due = (epoch + 1) % self.config.val_every_epochs == 0 or epoch + 1 == epochs
+        if not self.val_sets or not due:
+            return {}
+        return self.validate_all(model)
+
+    def validate_all(self, model: nn.Module) -> dict[str, dict[str, float]]:
+        """:meth:`validate` on every validation set: ``{label: metrics}`` (first label ``val``)."""
+        return {label: self.validate(model, dataset, label) for label, dataset in self.val_sets}
+
+    def validate(self, model: nn.Module, dataset: Dataset | None = None, label: str = "val") -> dict[str, float]:
+        """Per-image mean EPE/D1/thresN over a validation set (the first one by default), shared across
+        processes and logged under ``label``."""
+        dataset = dataset if dataset is not None else self.val_sets[0][1]
         model.eval()
-        limit = min(len(self.val_set), self.config.val_max_samples or len(self.val_set))
+        limit = min(len(dataset), self.config.val_max_samples or len(dataset))
         tallies, pictures = [], []
         with torch.no_grad():
             for index in range(self.context.rank, limit, self.context.world_size):
-                left, right, gt = as_sample(self.val_set[index])
+                left, right, gt = as_sample(dataset[index])
                 prediction = self._predict(model, left[None], right[None])[0].cpu()
                 tallies.append(metrics.standard_tally(prediction, gt, max_disp=self.config.max_disp))
                 if self.context.is_main and len(pictures) < self.config.log_images:
@@ -358,9 +393,9 @@ class Trainer:
             accumulator.add(tally)
         result = accumulator.per_image_mean()
         step = self.progress.global_step
-        self.log.scalars("val", result, step)
+        self.log.scalars(label, result, step)
         for i, panels in enumerate(pictures):
-            self.log.images(f"val{i}", panels, step)
+            self.log.images(f"{label}{i}", panels, step)
         return result
 
     def _predict(self, model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -370,8 +405,7 @@ class Trainer:
         padded_h, padded_w = padded_size(height, width, getattr(model, "input_multiple", 1))
         pad = (0, padded_w - width, padded_h - height, 0)
         left, right = (F.pad(t, pad).to(self.device) for t in (left, right))
-        with torch.autocast(self.device.type, dtype=AMP_DTYPES.get(self.config.amp),
-                            enabled=self.config.amp != "none"):
+        with self._autocast():
             prediction = model(left, right)[0].float()
         return prediction[:, padded_h - height:, :width]
 
