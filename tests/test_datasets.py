@@ -205,6 +205,19 @@ def test_stereo_folder(tmp_path):
         ds.StereoFolder(tmp_path)
 
 
+def test_stereo_folder_selects_and_excludes_names(tmp_path):
+    for name in ("a", "b", "c"):
+        _image(tmp_path / "left" / f"{name}.png")
+        _image(tmp_path / "right" / f"{name}.png")
+    assert [s.name for s in ds.StereoFolder(tmp_path, names=["c", "a"]).samples] == ["a", "c"]
+    assert [s.name for s in ds.StereoFolder(tmp_path, exclude=["b"]).samples] == ["a", "c"]
+    assert [s.name for s in ds.create_dataset("folder", tmp_path, exclude=["a", "b"]).samples] == ["c"]
+    with pytest.raises(InputError, match="1 frame name.*not found.*: d"):
+        ds.StereoFolder(tmp_path, exclude=["d"])
+    with pytest.raises(InputError, match="found no pairs"):
+        ds.StereoFolder(tmp_path, names=["a"], exclude=["a"])
+
+
 def test_stereo_list(tmp_path):
     _image(tmp_path / "l.png")
     _image(tmp_path / "r.png")

@@ -81,3 +81,16 @@ def test_sgbm_recovers_a_constant_shift_and_score_counts_bad_pixels():
     assert result.epe == pytest.approx(10 * 8 / (truth.size - 1))
     assert result.bad2 == pytest.approx(100 * 10 / (truth.size - 1))
     assert result.seconds == 1.5
+
+
+def test_motorcycle_folder_reads_back_as_the_demo_pair(tmp_path):
+    from acvstereo.data import StereoFolder
+    from acvstereo.demo import save_motorcycle_folder
+
+    folder = StereoFolder(save_motorcycle_folder(tmp_path / "moto"))
+    left, _, disparity, valid = folder[0]
+    expected_left, _, expected = load_motorcycle()
+    assert len(folder) == 1 and left.shape == (3, *expected.shape)
+    assert torch.equal((left * 255).round().byte().permute(1, 2, 0), torch.from_numpy(expected_left))
+    assert torch.equal(valid, torch.from_numpy(np.isfinite(expected)))
+    assert torch.allclose(disparity[valid], torch.from_numpy(expected[np.isfinite(expected)]))

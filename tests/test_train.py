@@ -38,6 +38,7 @@ from acvstereo.train.config import (
     validate_config,
 )
 from acvstereo.train.data import (
+    MixedDataset,
     SeededSamples,
     as_sample,
     build_dataset,
@@ -70,6 +71,7 @@ from acvstereo.train.trainer import (
     lr_at_epoch,
     restore_rng,
     run_training,
+    training_precision,
 )
 
 HELPER_SOURCE = '''
@@ -286,7 +288,14 @@ def test_overrides_and_round_trip(tmp_path):
     ({"model": "acvnet", "max_disp": 192, "stages": [{"loss_weights": [1.0, 1.0]}]}, "2 weights but 'acvnet' returns 4"),
     ({"train_data": {"name": "kitti2015", "root": "/nonexistent/kitti"}}, "dataset root not found"),
     ({"train_data": {"name": "kitty2015", "root": "/tmp"}}, "did you mean 'kitti2015'"),
-    ({"amp": "fp32"}, "amp must be one of none, bf16, fp16"),
+    ({"amp": "fp32"}, "amp must be one of none, auto, bf16, fp16"),
+    ({"train_data": [{"name": "synthetic", "weight": 1.0}, {"name": "synthetic"}]}, "weight to every dataset or to none"),
+    ({"train_data": [{"name": "synthetic", "weight": 0.0}]}, "weights must be > 0"),
+    ({"train_data": {"name": "synthetic", "scale": [1.2, 0.8]}}, "scale must be \\[low, high\\]"),
+    ({"train_data": {"name": "synthetic", "vflip_p": 2}}, "vflip_p must be a probability"),
+    ({"val_data": [{"name": "synthetic", "label": "a"}, {"name": "synthetic", "label": "a"}, {"label": "a"}]},
+     "labels must differ"),
+    ({"init_checkpoint": "bundled"}, "no weights are bundled for 'tiny_test'"),
     ({"stages": []}, "at least one training stage"),
     ({"stages": [{"lr_milestones": [10, 5], "loss_weights": [1.0, 0.3]}]}, "increasing positive epochs"),
 ])
@@ -379,6 +388,72 @@ def test_training_sets_concatenate():
     one = DataConfig(options={"n": 2, "size": [16, 32]})
     two = DataConfig(options={"n": 3, "size": [16, 32], "seed": 9})
     assert len(build_training_set([one])) == 2 and len(build_training_set([one, two])) == 5
+
+
+def test_weighted_training_sets_mix_at_their_ratio():
+    small = DataConfig(weight=3.0, options={"n": 2, "size": [16, 32]})
+    large = DataConfig(weight=1.0, options={"n": 400, "size": [16, 32], "seed": 9})
+    mix = build_training_set([small, large], seed=5)
+    assert isinstance(mix, MixedDataset) and len(mix) == 402
+    sources = [mix.source(i) for i in range(len(mix))]
+    share = sum(which == 0 for which, _ in sources) / len(sources)
+    assert 0.68 < share < 0.82  # 3 : 1
+    assert {sample for which, sample in sources if which == 0} == {0, 1}
+    assert len({sample for which, sample in sources if which == 1}) > 50
+    assert sources == [build_training_set([small, large], seed=5).source(i) for i in range(len(mix))]
+    assert torch.equal(mix[7][0], mix.datasets[sources[7][0]][sources[7][1]][0])
+    with pytest.raises(IndexError):
+        mix.source(402)
+    with pytest.raises(ValueError, match="one weight per dataset"):
+        MixedDataset(mix.datasets, [1.0])
+
+
+@pytest.mark.parametrize("amp, native, device, expected", [
+    ("auto", True, "cpu", ("bf16", True)),
+    ("auto", False, "cpu", ("none", False)),
+    ("none", True, "cpu", ("none", False)),
+    ("bf16", False, "cpu", ("bf16", True)),
+    ("auto", False, "cuda", ("bf16", True)),
+])
+def test_training_precision_is_bf16_channels_last_where_native(monkeypatch, amp, native, device, expected):
+    monkeypatch.setattr("acvstereo.train.trainer.cpu_supports_bf16", lambda: native)
+    chosen, channels_last, note = training_precision(amp, torch.device(device))
+    assert (chosen, channels_last) == expected
+    assert ("channels-last" in note) is channels_last and device in note
+    assert ("emulated" in note) is (chosen == "bf16" and not native and device == "cpu")
+
+
+def test_amp_auto_trains_in_the_chosen_layout_and_says_so(helper, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("acvstereo.train.trainer.cpu_supports_bf16", lambda: True)
+    config = config_from_dict({**TINY_CONFIG, "amp": "auto", "device": "cpu", "steps_per_epoch": 1,
+                               "save_every_steps": 0, "stages": [{"epochs": 1, "loss_weights": [1.0, 0.3]}]})
+    trainer = Trainer(config, tmp_path / "run", DistributedContext(), train_set=helper.ShiftedPairs(8))
+    model, _ = trainer._build_model(0)
+    assert model.features[0].weight.is_contiguous(memory_format=torch.channels_last)
+    trainer.fit()
+    assert "training precision: bf16 autocast (native) + channels-last on cpu" in capsys.readouterr().out
+
+
+def test_several_validation_sets_are_logged_under_their_labels(helper, tmp_path):
+    raw = {**TINY_CONFIG, "steps_per_epoch": 1, "save_every_steps": 0,
+           "stages": [{"epochs": 1, "loss_weights": [1.0, 0.3]}],
+           "val_data": [{"name": "synthetic", "options": {"n": 1, "size": [32, 64], "max_disp": 24}},
+                        {"name": "synthetic", "label": "other", "options": {"n": 2, "size": [32, 64],
+                                                                             "max_disp": 24, "seed": 4}}]}
+    result = run_training(config_from_dict(raw), tmp_path / "run", train_set=helper.ShiftedPairs(8))
+    assert math.isfinite(result["val"]["epe"])
+    assert "thres2" in train_records(tmp_path / "run", "val_other")[1]
+    summary = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert any("val_other EPE" in r.get("text", "") for r in summary)
+
+
+def test_init_checkpoint_bundled_is_the_package_weights():
+    from acvstereo.predict import bundled_checkpoint
+    from acvstereo.train.config import init_checkpoint_path
+
+    config = load_config("bundled_fast_acvnet")
+    assert init_checkpoint_path(config) == bundled_checkpoint("fast_acvnet")
+    assert init_checkpoint_path(config_from_dict({**TINY_CONFIG, "init_checkpoint": "x.ckpt"})) == Path("x.ckpt")
 
 
 def test_bf16_autocast_and_clipping_run_on_cpu(helper, tmp_path):

@@ -46,6 +46,16 @@ def test_crop_larger_than_sample_is_an_error():
         T.RandomCrop(8, 40)(*_sample())
 
 
+def test_crop_pads_samples_smaller_than_it_when_asked():
+    out = T.RandomCrop(24, 40, pad_if_smaller=True, generator=_generator())(*_sample())
+    left, right, disparity, valid = out
+    assert left.shape == (3, 24, 40) and valid.shape == (24, 40)
+    assert valid[20:].sum() == 0 and valid[:, 30:].sum() == 0 and (disparity[20:] == 0).all()
+    _assert_aligned(tuple(o[..., :20, :30] for o in out))
+    center = T.CenterCrop(8, 40, pad_if_smaller=True)(*_sample())
+    assert center[0].shape == (3, 8, 40) and center[2][0, 0] == 6 * 1000
+
+
 def test_random_crop_is_deterministic_by_seed():
     first = T.RandomCrop(8, 12, generator=_generator(3))(*_sample())[2]
     again = T.RandomCrop(8, 12, generator=_generator(3))(*_sample())[2]
@@ -153,3 +163,50 @@ def test_normalize_and_compose():
     expected = (0.5 - torch.tensor(T.IMAGENET_MEAN)) / torch.tensor(T.IMAGENET_STD)
     assert torch.allclose(out[0][:, -1, 0], expected) and out[0][:, 0, 0].abs().sum() == 0
     assert out[2].shape == (4, 4)
+
+
+def _ramp_sample(height: int = 40, width: int = 60):
+    """A left image that is a horizontal ramp and a constant disparity, all valid except one hole."""
+    ramp = torch.linspace(0, 1, width).expand(height, width)
+    left = torch.stack([ramp, ramp, ramp])
+    disparity = torch.full((height, width), 8.0)
+    valid = torch.ones(height, width, dtype=torch.bool)
+    valid[10:14, 20:24] = False
+    return left, left.clone(), torch.where(valid, disparity, torch.zeros_like(disparity)), valid
+
+
+@pytest.mark.parametrize("factor", [0.5, 0.8, 1.5])
+def test_random_scale_scales_size_and_disparity(factor):
+    left, right, disparity, valid = T.RandomScale((factor, factor))(*_ramp_sample())
+    assert left.shape == (3, round(40 * factor), round(60 * factor)) and valid.shape == left.shape[1:]
+    assert torch.allclose(disparity[valid], torch.tensor(8.0 * round(60 * factor) / 60), atol=1e-4)
+    assert (disparity[~valid] == 0).all() and 0 < (~valid).sum() < 0.05 * valid.numel()
+    assert left.min() >= 0 and left.max() <= 1
+
+
+def test_random_scale_draws_within_its_range_and_rejects_bad_ranges():
+    scale = T.RandomScale((0.8, 1.25), generator=_generator(3))
+    widths = {scale(*_ramp_sample())[0].shape[-1] for _ in range(30)}
+    assert min(widths) >= 48 and max(widths) <= 75 and len(widths) > 5
+    with pytest.raises(InputError, match="scale range"):
+        T.RandomScale((1.2, 0.9))
+
+
+def test_vertical_flip_flips_everything_or_nothing():
+    sample = _sample()
+    flipped = T.RandomVerticalFlip(p=1.0)(*sample)
+    assert all(torch.equal(a.flip(-2), b) for a, b in zip(sample, flipped))
+    _assert_aligned(flipped)
+    assert all(torch.equal(a, b) for a, b in zip(sample, T.RandomVerticalFlip(p=0.0)(*sample)))
+
+
+def test_camera_jitter_is_mild_shared_and_mostly_symmetric():
+    sample = _image_sample()
+    left, right, disparity, valid = T.CameraJitter(generator=_generator(2))(sample[0], sample[0], *sample[2:])
+    assert left.min() >= 0 and left.max() <= 1 and torch.equal(disparity, sample[2])
+    assert not torch.allclose(left, sample[0], atol=0.02)  # the shared change is visible ...
+    assert (left - right).abs().mean() < 0.05  # ... the views differ only slightly
+    strong = T.AsymmetricPhotometric(generator=_generator(2))(sample[0], sample[0], *sample[2:])
+    assert (left - right).abs().mean() < (strong[0] - strong[1]).abs().mean()
+    again = T.CameraJitter(generator=_generator(2))(sample[0], sample[0], *sample[2:])
+    assert torch.equal(again[0], left)
