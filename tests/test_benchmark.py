@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 
 import pytest
 import torch
@@ -88,3 +89,20 @@ def test_a_precision_falling_back_to_a_listed_one_is_not_rerun(monkeypatch):
     monkeypatch.setattr(precision_module, "cpu_supports_bf16", lambda: True)
     paths, fallbacks = _torch_paths(["fp32", "fp32-fast", "bf16"])
     assert [p for p, _ in paths] == ["fp32", "fp32-fast", "bf16"] and fallbacks == {}
+
+
+@pytest.mark.parametrize("precision", ["fp32", "auto"])
+def test_benchmark_train_times_full_steps_and_names_the_precision(tmp_path, capsys, precision):
+    target = tmp_path / "train.json"
+    argv = ["benchmark", "--train", "--model", "fast_acvnet", "--batch", "1", "--size", "64x128",
+            "--threads", "1", "--repeats", "4", "--precision", precision, "--json", str(target)]
+    assert main(argv) == 0
+    report = json.loads(target.read_text())
+    assert len(report["times_s"]) == 4
+    assert report["train_step_s"] == pytest.approx(statistics.median(report["times_s"]))
+    assert report["batch"] == 1 and report["size"] == [64, 128] and report["threads"] == 1
+    native = precision_module.cpu_supports_bf16()
+    expected = "bf16" if precision == "auto" and native else "fp32"
+    assert report["precision"] == expected and report["channels_last"] is (expected == "bf16")
+    assert "training step" in capsys.readouterr().out
+    assert main([*argv[:-2], "--repeats", "2", "--json", str(tmp_path / "x.json")]) == 2

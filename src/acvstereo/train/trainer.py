@@ -265,8 +265,7 @@ class Trainer:
         config, stage = self.config, self.config.stages[stage_index]
         model, same_stage = self._build_model(stage_index)
         train_model = wrap_model(model, self.context, sync_bn=config.sync_bn)
-        optimizer = torch.optim.Adam(train_model.parameters(), lr=stage.lr, betas=(0.9, 0.999))
-        scaler = torch.amp.GradScaler(self.device.type, enabled=config.amp == "fp16")
+        optimizer, scaler = self._optimizer(train_model, stage)
         if same_stage:
             optimizer.load_state_dict(self.resume_state["optimizer"])
             scaler.load_state_dict(self.resume_state["scaler"])
@@ -274,8 +273,7 @@ class Trainer:
             self.progress.best_epe = math.inf  # best.ckpt tracks the best of the current stage
         self.resume_state = None
         self.progress.weights_stage = stage_index
-        weights = stage.loss_weights or list(
-            default_loss_weights(config.model, model, stage.attention_only, stage.freeze_attention))
+        weights = self._loss_weights(stage, model)
         val: dict[str, float] = {}
         for epoch in range(self.progress.epoch, stage.epochs):
             started = time.time()
@@ -291,6 +289,35 @@ class Trainer:
                                                others={k: v for k, v in every_val.items() if k != "val"}))
         self.carried_state = {k: v.detach().clone() for k, v in unwrap_model(train_model).state_dict().items()}
         return val
+
+    def _optimizer(self, train_model: nn.Module, stage: StageConfig) -> tuple[torch.optim.Optimizer,
+                                                                          torch.amp.GradScaler]:
+        optimizer = torch.optim.Adam(train_model.parameters(), lr=stage.lr, betas=(0.9, 0.999))
+        return optimizer, torch.amp.GradScaler(self.device.type, enabled=self.amp == "fp16")
+
+    def _loss_weights(self, stage: StageConfig, model: nn.Module) -> list[float]:
+        return stage.loss_weights or list(default_loss_weights(self.config.model, model, stage.attention_only,
+                                                               stage.freeze_attention))
+
+    def time_steps(self, repeats: int, warmup: int = 1) -> list[float]:
+        """Seconds of each of ``repeats`` full training steps of the first stage (forward, loss,
+        backward, clipping, optimiser step) on the first batch, held in memory, after ``warmup``
+        untimed steps: what ``acvstereo benchmark --train`` reports."""
+        stage = self.config.stages[0]
+        model, _ = self._build_model(0)
+        train_model = wrap_model(model, self.context, sync_bn=self.config.sync_bn)
+        train_model.train()
+        optimizer, scaler = self._optimizer(train_model, stage)
+        weights = self._loss_weights(stage, model)
+        self.train_set.set_epoch(0, 0)
+        self.sampler.set_position(0, 0)
+        left, right, gt = next(iter(self.loader))
+        times = []
+        for _ in range(warmup + repeats):
+            started = time.perf_counter()
+            self._step(train_model, optimizer, scaler, weights, left, right, gt)
+            times.append(time.perf_counter() - started)
+        return times[warmup:]
 
     def _train_epoch(self, stage_index: int, epoch: int, train_model: nn.Module,
                      optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler,

@@ -1,0 +1,73 @@
+"""Training-step benchmark: median seconds of one full trainer step (``acvstereo benchmark --train``).
+
+The step is the trainer's own (:meth:`Trainer.time_steps`): forward in the run's precision and layout,
+the multi-output loss, backward, gradient clipping and the Adam step, on one batch already in memory,
+so data loading is not counted. Timings are medians after a warm-up, measured in this process.
+"""
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import Dataset
+
+from .config import config_from_dict, validate_config
+from .distributed import DistributedContext
+from .trainer import Trainer, training_precision
+
+__all__ = ["TRAIN_PRECISIONS", "benchmark_train_step"]
+
+# precision name -> the config's ``amp``
+TRAIN_PRECISIONS = {"fp32": "none", "auto": "auto", "bf16": "bf16", "fp16": "fp16"}
+
+
+class _RandomPairs(Dataset):
+    """``count`` random normalised image pairs with a smooth valid disparity in ``[1, max_disp / 2]``."""
+
+    def __init__(self, count: int, height: int, width: int, max_disp: int) -> None:
+        generator = torch.Generator().manual_seed(0)
+        self.images = torch.randn(count, 2, 3, height, width, generator=generator)
+        ramp = torch.linspace(1, max_disp / 2, width).expand(height, width)
+        self.disparity = ramp.clone()
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.images[index, 0], self.images[index, 1], self.disparity
+
+
+def benchmark_train_step(model: str, batch: int, height: int, width: int, threads: int, *,
+                         precision: str = "auto", repeats: int = 4, warmup: int = 1,
+                         max_disp: int = 192, device: str = "cpu") -> dict[str, Any]:
+    """Time ``repeats`` training steps of ``model`` (complete stage, its default loss weights) at
+    ``batch × 3 × height × width`` with ``threads`` CPU threads; returns the report, whose
+    ``train_step_s`` is the median and ``precision`` the precision actually run."""
+    if precision not in TRAIN_PRECISIONS:
+        raise ValueError(f"training precision must be one of {', '.join(TRAIN_PRECISIONS)}, got {precision!r}")
+    if min(batch, threads, repeats) < 1 or warmup < 0:
+        raise ValueError(f"batch, threads and repeats must be >= 1 and warmup >= 0, got "
+                         f"{batch}, {threads}, {repeats}, {warmup}")
+    config = validate_config(config_from_dict({
+        "model": model, "max_disp": max_disp, "batch_size": batch, "device": device,
+        "amp": TRAIN_PRECISIONS[precision], "grad_clip": 10.0, "stages": [{"name": "full"}],
+    }), check_paths=False)
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        context = DistributedContext(device=torch.device(device))
+        trainer = Trainer(config, Path("."), context, train_set=_RandomPairs(batch, height, width, max_disp))
+        times = trainer.time_steps(repeats, warmup)
+    finally:
+        torch.set_num_threads(previous_threads)
+    amp, channels_last, note = training_precision(config.amp, torch.device(device))
+    median = statistics.median(times)
+    return {
+        "model": model, "batch": batch, "size": [height, width], "threads": threads, "device": device,
+        "precision_asked": precision, "precision": "fp32" if amp == "none" else amp,
+        "channels_last": channels_last, "precision_note": note,
+        "train_step_s": median, "times_s": times, "warmup": warmup,
+        "steps_per_s": 1 / median, "samples_per_s": batch / median,
+    }
