@@ -456,6 +456,68 @@ def test_init_checkpoint_bundled_is_the_package_weights():
     assert init_checkpoint_path(config_from_dict({**TINY_CONFIG, "init_checkpoint": "x.ckpt"})) == Path("x.ckpt")
 
 
+def _small_folder(root: Path, width: int = 40) -> Path:
+    from acvstereo.io import write_kitti_disparity, write_png_rgb
+
+    for side in ("left", "right"):
+        (root / side).mkdir(parents=True, exist_ok=True)
+        write_png_rgb(root / side / "narrow.png", np.zeros((24, width, 3), np.uint8))
+    (root / "disp").mkdir(exist_ok=True)
+    write_kitti_disparity(root / "disp" / "narrow.png", np.full((24, width), 3.0, np.float32))
+    return root
+
+
+def test_crop_larger_than_a_folder_sample_fails_when_the_config_is_checked(helper, tmp_path):
+    root = _small_folder(tmp_path / "data")
+    raw = {**TINY_CONFIG, "train_data": {"name": "folder", "root": str(root), "crop": [16, 48]}}
+    with pytest.raises(ConfigError, match=r"train_data.0: sample 'narrow' is 24x40, smaller than the crop 16x48 "
+                                          r"\(HxW\); set train_data.0.pad_if_smaller: true"):
+        validate_config(config_from_dict(raw))
+    scaled = {**raw, "train_data": {**raw["train_data"], "crop": [16, 36], "scale": [0.8, 1.2]}}
+    with pytest.raises(ConfigError, match=r"24x40 \(19x32 at scale 0.8\)"):
+        validate_config(config_from_dict(scaled))
+    padded = {**raw, "train_data": {**raw["train_data"], "pad_if_smaller": True}}
+    validate_config(config_from_dict(padded))
+    left, _, disparity = as_sample(build_dataset(config_from_dict(padded).train_data[0])[0])
+    assert left.shape == (3, 16, 48) and (disparity[:, 40:] == 0).all()
+
+
+def test_describe_sample_names_the_file_through_mixes_and_concatenations(tmp_path):
+    from acvstereo.data import StereoFolder
+    from acvstereo.train.data import describe_sample
+
+    folder = StereoFolder(_small_folder(tmp_path / "data"))
+    mix = MixedDataset([folder, build_dataset(DataConfig(options={"n": 2, "size": [16, 32]}))], [1.0, 1.0])
+    index = next(i for i in range(len(mix)) if mix.source(i)[0] == 0)
+    assert describe_sample(mix, index).startswith("narrow: ") and describe_sample(mix, index).endswith("narrow.png")
+    concat = torch.utils.data.ConcatDataset([mix.datasets[1], folder])
+    assert describe_sample(concat, 2).startswith("narrow: ") and describe_sample(concat, 1) == "item 1 of SyntheticStereo"
+
+
+class _BrokenSamples(torch.utils.data.Dataset):
+    def __len__(self):
+        return 8
+
+    def __getitem__(self, index):
+        from acvstereo.errors import InputError
+
+        raise InputError("cannot crop 256x512 (HxW) from a 370x435 sample")
+
+
+def test_a_data_error_in_a_worker_is_reported_with_its_own_message(helper, tmp_path):
+    from acvstereo.errors import InputError
+
+    config = config_from_dict({**TINY_CONFIG, "num_workers": 1, "steps_per_epoch": 1, "save_every_steps": 0,
+                               "stages": [{"epochs": 1, "loss_weights": [1.0, 0.3]}]})
+    trainer = Trainer(config, tmp_path / "run", DistributedContext(), train_set=_BrokenSamples())
+    with pytest.raises(InputError) as caught:
+        trainer.fit()
+    message = str(caught.value)
+    assert "Caught" not in message and "Traceback" not in message and len(message.splitlines()) == 1
+    assert message.startswith("training sample ") and "(item " in message
+    assert message.endswith("cannot crop 256x512 (HxW) from a 370x435 sample")
+
+
 def test_bf16_autocast_and_clipping_run_on_cpu(helper, tmp_path):
     config = config_from_dict({**TINY_CONFIG, "amp": "bf16", "grad_clip": 0.5, "steps_per_epoch": 2,
                                "save_every_steps": 0, "stages": [{"epochs": 1, "loss_weights": [1.0, 0.3]}]})

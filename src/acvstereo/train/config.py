@@ -43,6 +43,8 @@ AMP_MODES = ("none", "auto", "bf16", "fp16")
 DEVICES = ("auto", "cpu", "cuda")
 SYNTHETIC = "synthetic"
 BUNDLED = "bundled"
+# Datasets of users' own files, whose image sizes are only known by reading them.
+SIZED_DATASETS = ("folder", "list")
 
 class ConfigError(AcvStereoError, ValueError):
     """A training configuration that cannot be used (the message names the key)."""
@@ -481,3 +483,28 @@ def _check_data(data: DataConfig, where: str, check_paths: bool) -> None:
         raise ConfigError(f"{where}.root must be set for dataset {data.name!r}")
     if check_paths and not Path(data.root).is_dir():
         raise ConfigError(f"{where}.root: dataset root not found: {data.root}")
+    if check_paths and data.name in SIZED_DATASETS and data.crop is not None and not data.pad_if_smaller:
+        _check_crop_fits(data, where)
+
+
+def _check_crop_fits(data: DataConfig, where: str) -> None:
+    """Users' folders and lists mix image sizes: find a sample smaller than the crop (after the
+    smallest scale) now, not in a DataLoader worker an epoch later."""
+    from PIL import Image
+
+    from ..data import datasets
+    from ..errors import InputError
+
+    try:
+        found = datasets.create_dataset(data.name, data.root, data.split, **data.options)
+    except InputError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    shrink = data.scale[0] if data.scale else 1.0
+    for sample in found.samples:
+        with Image.open(sample.left) as image:
+            width, height = image.size
+        if round(height * shrink) < data.crop[0] or round(width * shrink) < data.crop[1]:
+            scaled = f" ({round(height * shrink)}x{round(width * shrink)} at scale {shrink:g})" if shrink != 1 else ""
+            raise ConfigError(f"{where}: sample {sample.name!r} is {height}x{width}{scaled}, smaller than the "
+                              f"crop {data.crop[0]}x{data.crop[1]} (HxW); set {where}.pad_if_smaller: true "
+                              f"or a smaller crop")

@@ -14,10 +14,11 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, Dataset
 
+from ..errors import InputError
 from .config import SYNTHETIC, DataConfig
 
 __all__ = ["build_transform", "build_dataset", "build_training_set", "MixedDataset", "as_sample", "SeededSamples",
-           "isolated_rng"]
+           "isolated_rng", "describe_sample", "worker_error_message"]
 
 
 def build_transform(data: DataConfig) -> Callable:
@@ -155,4 +156,32 @@ class SeededSamples(Dataset):
         entropy = [self.seed, self.stage, self.epoch, int(index)]
         sample_seed = int(np.random.SeedSequence(entropy).generate_state(1, dtype=np.uint64)[0])
         with isolated_rng(sample_seed):
-            return as_sample(self.dataset[index])
+            try:
+                return as_sample(self.dataset[index])
+            except InputError as exc:
+                raise InputError(f"training sample {index} ({describe_sample(self.dataset, index)}): {exc}") from None
+
+
+def describe_sample(dataset: Dataset, index: int) -> str:
+    """Which file item ``index`` of a (mixed, concatenated) dataset is, for error messages."""
+    if isinstance(dataset, MixedDataset):
+        which, sample = dataset.source(index)
+        return describe_sample(dataset.datasets[which], sample)
+    if isinstance(dataset, ConcatDataset):
+        part = int(np.searchsorted(dataset.cumulative_sizes, index, side="right"))
+        start = dataset.cumulative_sizes[part - 1] if part else 0
+        return describe_sample(dataset.datasets[part], index - start)
+    samples = getattr(dataset, "samples", None)
+    if samples is not None:
+        return f"{samples[index].name}: {samples[index].left}"
+    return f"item {index} of {type(dataset).__name__}"
+
+
+def worker_error_message(exc: BaseException) -> str:
+    """The original message of an error re-raised from a DataLoader worker, whose text is
+    "Caught X in DataLoader worker process N. Original Traceback ...", the message on its last line."""
+    text = str(exc)
+    if not text.startswith("Caught ") or "Original Traceback" not in text:
+        return text
+    last = text.rstrip().splitlines()[-1]
+    return last.split(": ", 1)[1] if ": " in last else last

@@ -15,7 +15,7 @@ import random
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -26,11 +26,12 @@ from torch.utils.data import DataLoader, Dataset
 
 from .. import metrics
 from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
+from ..errors import InputError
 from ..models._checks import padded_size
-from ..registry import create_model
 from ..precision import cpu_supports_bf16, prepare_model
+from ..registry import create_model
 from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label, validate_config
-from .data import SeededSamples, as_sample, build_dataset, build_training_set
+from .data import SeededSamples, as_sample, build_dataset, build_training_set, worker_error_message
 from .distributed import (
     DistributedContext,
     ResumableDistributedSampler,
@@ -338,7 +339,7 @@ class Trainer:
         sums = {"loss": 0.0, "epe": 0.0, "n": 0}
         bar = tqdm(total=total, initial=self.progress.batch, disable=not self.context.is_main,
                    desc=f"{stage.name} {epoch + 1}/{stage.epochs}", dynamic_ncols=True, leave=False)
-        for left, right, gt in self.loader:
+        for left, right, gt in self._batches():
             if self.progress.batch >= total:
                 break
             loss, terms, epe = self._step(train_model, optimizer, scaler, weights, left, right, gt)
@@ -355,6 +356,18 @@ class Trainer:
         bar.close()
         count = max(sums["n"], 1)
         return {"loss": sums["loss"] / count, "epe": sums["epe"] / count}
+
+    def _batches(self) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """The loader's batches; a data error from a worker is raised with its own message only."""
+        batches = iter(self.loader)
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                return
+            except InputError as exc:
+                raise InputError(worker_error_message(exc)) from None
+            yield batch
 
     def _step(self, train_model: nn.Module, optimizer: torch.optim.Optimizer,
               scaler: torch.amp.GradScaler, weights: Sequence[float], left: torch.Tensor,
