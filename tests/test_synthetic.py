@@ -1,4 +1,8 @@
-"""Synthetic stereo generator: view consistency, exact occlusion, determinism, ranges, dataset."""
+"""Synthetic stereo generator: view consistency, exact occlusion, determinism, ranges, dataset.
+
+Geometry tests run on both generators; the v2-only properties (texture, clutter, disparity spread,
+camera) and v1's exact reproduction are in test_synthetic_v2.py.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -22,19 +26,22 @@ from acvstereo.data.synthetic import (
 )
 
 SIZE = (40, 80)
+GENERATORS = ("v1", "v2")
 
 
-def _pair(seed: int, **kwargs):
-    return generate_pair(np.random.default_rng(seed), SIZE, max_disp=32, photometric=False, **kwargs)
+def _pair(seed: int, generator: str = "v2", **kwargs):
+    return generate_pair(np.random.default_rng(seed), SIZE, max_disp=32, photometric=False, generator=generator,
+                         **kwargs)
 
 
 def _flat_texture(value: float) -> Texture:
     return Texture(np.full((4, 4, 3), value, np.float32), np.array([[1.0, 0, 0], [0, 1.0, 0]]))
 
 
+@pytest.mark.parametrize("generator", GENERATORS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_right_view_at_x_minus_d_reproduces_left_on_visible_pixels(seed):
-    pair = _pair(seed)
+def test_right_view_at_x_minus_d_reproduces_left_on_visible_pixels(seed, generator):
+    pair = _pair(seed, generator)
     scene, disparity, visible = pair["scene"], pair["disparity"].astype(np.float64), ~pair["occlusion"]
     xs, ys = scene.pixel_grid()
     # The continuous right image, sampled exactly at x - d.
@@ -104,8 +111,9 @@ def test_occlusion_mask_is_exactly_the_invisible_pixels_of_a_tiny_scene():
     assert occlusion[:, :2].all()  # disparity 2 background: x - d < 0
 
 
-def test_occlusion_of_slanted_random_scenes_matches_fine_forward_splatting():
-    scene = random_scene(np.random.default_rng(3), (24, 48), max_disp=20)
+@pytest.mark.parametrize("generator", GENERATORS)
+def test_occlusion_of_slanted_random_scenes_matches_fine_forward_splatting(generator):
+    scene = random_scene(np.random.default_rng(3), (24, 48), max_disp=20, generator=generator)
     _, disparity, layer = scene.render("left")
     occlusion = scene.occlusion(disparity, layer)
     # Splat each layer from a 1/64 px grid into 1/16 px right-view bins (|1 - a| <= 1.5: no gaps).
@@ -131,21 +139,23 @@ def test_occlusion_of_slanted_random_scenes_matches_fine_forward_splatting():
     assert (splat_occluded == occlusion).mean() > 0.995
 
 
-def test_same_seed_same_pair_and_different_seed_different_pair():
-    first, again, other = _pair(5), _pair(5), _pair(6)
+@pytest.mark.parametrize("generator", GENERATORS)
+def test_same_seed_same_pair_and_different_seed_different_pair(generator):
+    first, again, other = _pair(5, generator), _pair(5, generator), _pair(6, generator)
     for key in ("left", "right", "disparity", "occlusion"):
         np.testing.assert_array_equal(first[key], again[key])
     assert not np.array_equal(first["disparity"], other["disparity"])
-    jittered = generate_pair(np.random.default_rng(5), SIZE, max_disp=32, photometric=True)
+    jittered = generate_pair(np.random.default_rng(5), SIZE, max_disp=32, photometric=True, generator=generator)
     assert not np.array_equal(jittered["left"], first["left"])
     np.testing.assert_array_equal(jittered["disparity"], first["disparity"])
 
 
+@pytest.mark.parametrize("generator", GENERATORS)
 @pytest.mark.parametrize("max_disp", [16, 192])
-def test_disparity_ranges(max_disp):
+def test_disparity_ranges(max_disp, generator):
     high = min(max_disp, 0.6 * SIZE[1]) - 1
     for seed in range(4):
-        pair = generate_pair(np.random.default_rng(seed), SIZE, max_disp=max_disp)
+        pair = generate_pair(np.random.default_rng(seed), SIZE, max_disp=max_disp, generator=generator)
         d = pair["disparity"]
         assert d.dtype == np.float32 and np.isfinite(d).all()
         assert d.min() >= 0.5 - 1e-4 and d.max() <= high + 1e-4
@@ -153,8 +163,8 @@ def test_disparity_ranges(max_disp):
         assert pair["occlusion"].dtype == bool and pair["occlusion"].shape == SIZE
 
 
-def test_scene_has_background_objects_and_thin_structures():
-    scene = random_scene(np.random.default_rng(0), (64, 128), n_objects=(2, 2), n_thin=(3, 3))
+def test_v1_scene_has_background_objects_and_thin_structures():
+    scene = random_scene(np.random.default_rng(0), (64, 128), n_objects=(2, 2), n_thin=(3, 3), generator="v1")
     kinds = [type(layer.shape) for layer in scene.layers]
     assert kinds[0] is Everywhere and len(kinds) == 6 and kinds.count(Segment) == 3
     assert all(isinstance(layer.shape, (Polygon, Ellipse)) for layer in scene.layers[1:3])
@@ -200,15 +210,17 @@ def test_texture_sampling_is_bilinear_and_mirrored():
     np.testing.assert_allclose(texture.sample(np.array([4.0]), np.array([0.0])), image[0, 2][None], atol=1e-4)
 
 
-def test_make_texture_and_photos():
+@pytest.mark.parametrize("generator", GENERATORS)
+def test_make_texture_and_photos(generator):
     rng = np.random.default_rng(0)
-    textures = [make_texture(rng, 32) for _ in range(12)]
+    textures = [make_texture(rng, 32, generator=generator) for _ in range(12)]
     for texture in textures:
-        assert texture.shape == (32, 32, 3) and texture.min() >= 0 and texture.max() <= 1
+        assert texture.shape == (32, 32, 3) and texture.dtype == np.float32
+        assert texture.min() >= 0 and texture.max() <= 1
     assert len({float(t.std()) for t in textures}) == len(textures)
-    assert "stereo_motorcycle" not in synthetic.COLOR_PHOTOS + synthetic.GRAY_PHOTOS
+    assert "stereo_motorcycle" not in synthetic.COLOR_PHOTOS + synthetic.GRAY_PHOTOS + synthetic.patterns.PHOTOS
     for name in synthetic.COLOR_PHOTOS[:2] + synthetic.GRAY_PHOTOS[:1]:
-        photo = synthetic._photo(name)
+        photo = synthetic.texture._photo(name)
         assert photo.ndim == 3 and photo.shape[2] == 3 and photo.max() <= 1
 
 
@@ -250,12 +262,11 @@ def test_dataset_transform_and_argument_checks():
         SyntheticStereo(1, size=(4, 32))
 
 
-def test_low_texture_probability_controls_the_share_of_low_texture_layers():
-    from acvstereo.data.synthetic import make_texture
-
+@pytest.mark.parametrize("generator", GENERATORS)
+def test_low_texture_probability_controls_the_share_of_low_texture_layers(generator):
     def vertical_gradients(p):
         rng = np.random.default_rng(5)
-        textures = [make_texture(rng, 32, low_texture_p=p) for _ in range(40)]
+        textures = [make_texture(rng, 32, low_texture_p=p, generator=generator) for _ in range(40)]
         return np.array([np.abs(np.diff(t, axis=0)).mean() for t in textures])
 
     low, textured = vertical_gradients(1.0), vertical_gradients(0.0)

@@ -3,7 +3,7 @@
 ``OUT/left/NNNNNN.png``, ``OUT/right/NNNNNN.png``, ``OUT/disp/NNNNNN.pfm`` (float32 left disparity),
 ``OUT/occ/NNNNNN.png`` (255 = left pixel not visible in the right view) and ``OUT/list.txt``
 (``left right disparity`` lines relative to OUT): readable as ``folder`` or ``list`` datasets.
-Pair ``i`` is item ``i`` of ``SyntheticStereo(n, size, seed, max_disp)``.
+Pair ``i`` is item ``i`` of ``SyntheticStereo(n, size, seed, max_disp, generator=...)``.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..data.synthetic import SyntheticStereo
+from ..data.synthetic import GENERATORS, SyntheticStereo
 from ..errors import InputError
 from ..io import write_pfm, write_png_rgb
 
@@ -32,8 +32,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--size", default="256x512", metavar="HxW", help="image size (default 256x512)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--max-disp", type=float, default=192, help="largest disparity to generate (default 192)")
+    parser.add_argument("--generator", choices=GENERATORS, default="v2",
+                        help="scene generator: v2 (default; textured clutter over the whole disparity range, "
+                             "shared camera model) or v1 (the original scenes, reproduced exactly)")
     parser.add_argument("--no-photometric", action="store_true",
-                        help="identical cameras: no per-view gain, gamma and noise")
+                        help="ideal cameras: no camera model (v2) or per-view jitter (v1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.set_defaults(func=run)
 
@@ -66,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_disp <= 0:
         raise InputError(f"--max-disp must be positive, got {args.max_disp}")
     dataset = SyntheticStereo(args.n, parse_size(args.size), args.seed, args.max_disp,
-                              photometric=not args.no_photometric)
+                              photometric=not args.no_photometric, generator=args.generator)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")

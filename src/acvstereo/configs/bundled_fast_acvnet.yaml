@@ -3,7 +3,9 @@
 # which came from the synthetic pre-training (attention-only stage, then complete; model card).
 # Real data: ../shared/data/real_train (33 Middlebury / ETH3D pairs, licences in the model card) minus
 # the fixed validation scenes below; the demo's Motorcycle pair is monitored (val_data) and never
-# trained on. amp: auto = bf16 autocast + channels-last where bf16 is native (AMX / CUDA), else fp32.
+# trained on. The synthetic share is still the first-generation generator (generator: v1) that the
+# run started with; v2 replaces it once scripts/compare_synthetic_generators.py has shown it better.
+# amp: auto = bf16 autocast + channels-last where bf16 is native (AMX / CUDA), else fp32.
 # Reproduce / continue:  scripts/train_bundled_weights.sh   (resumable: --resume auto)
 model: fast_acvnet
 max_disp: 192
@@ -30,7 +32,7 @@ train_data:
     weight: 0.25
     crop: [256, 384]
     camera_jitter: 0.5
-    options: {n: 100000, size: [288, 416], max_disp: 128, seed: 0, photometric: false, n_objects: [6, 16],
+    options: {n: 100000, size: [288, 416], max_disp: 128, seed: 0, generator: v1, photometric: false, n_objects: [6, 16],
               n_thin: [1, 4], low_texture_p: 0.1}
 val_data:
   - name: folder
@@ -42,7 +44,8 @@ val_data:
     root: runs/monitor/motorcycle
   - name: synthetic
     label: synthetic
-    options: {n: 16, size: [256, 384], max_disp: 128, seed: 999, photometric: false, low_texture_p: 0.1}
+    options: {n: 16, size: [256, 384], max_disp: 128, seed: 999, generator: v1, photometric: false,
+              low_texture_p: 0.1}
 steps_per_epoch: 250
 stages:
   - name: finetune

@@ -1,0 +1,95 @@
+"""Random scenes and stereo pairs from either generator: ``"v2"`` (default) or the original ``"v1"``."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .camera import capture_pair, photometric_jitter_v1
+from .layout import random_scene_v2
+from .layout_v1 import random_scene_v1
+from .patterns import make_texture_v2
+from .patterns_v1 import make_texture_v1
+from .scene import StereoScene
+from .texture import TEXTURE_SIZE
+
+GENERATORS = ("v1", "v2")
+
+
+def _check_generator(generator: str) -> None:
+    if generator not in GENERATORS:
+        raise ValueError(f"generator must be one of {GENERATORS}, got {generator!r}")
+
+
+def make_texture(rng: np.random.Generator, size: int = TEXTURE_SIZE, low_texture_p: float | None = None,
+                 generator: str = "v2") -> np.ndarray:
+    """A random ``size``×``size``×3 float32 texture in [0, 1] of ``generator``'s bank.
+
+    ``low_texture_p``: the probability of a low-texture pattern (gradient or flat). None: v2's small
+    default, or v1's original mix (half photos, half five procedural patterns of which two are low
+    texture).
+    """
+    _check_generator(generator)
+    make = make_texture_v1 if generator == "v1" else make_texture_v2
+    return make(rng, size, low_texture_p)
+
+
+def random_scene(
+    rng: np.random.Generator,
+    size: tuple[int, int],
+    max_disp: float = 192,
+    n_objects: tuple[int, int] | None = None,
+    n_thin: tuple[int, int] | None = None,
+    low_texture_p: float | None = None,
+    generator: str = "v2",
+) -> StereoScene:
+    """A random scene of ``size`` (H, W) with disparities below ``max_disp`` (and 0.6·W).
+
+    ``n_objects`` / ``n_thin``: inclusive ranges of the numbers of objects and thin structures
+    (None: the generator's default, v2 (10, 60) and (1, 6), v1 (3, 8) and (0, 3));
+    ``low_texture_p`` see :func:`make_texture`. ``generator="v1"`` reproduces the original scenes.
+    """
+    _check_generator(generator)
+    make = random_scene_v1 if generator == "v1" else random_scene_v2
+    counts = {key: value for key, value in (("n_objects", n_objects), ("n_thin", n_thin)) if value is not None}
+    return make(rng, size, max_disp, low_texture_p=low_texture_p, **counts)
+
+
+def generate_pair(
+    rng: np.random.Generator,
+    size: tuple[int, int],
+    max_disp: float = 192,
+    photometric: bool = True,
+    generator: str = "v2",
+    asymmetry: float = 1.0,
+    **scene_kwargs: Any,
+) -> dict[str, Any]:
+    """Render one random stereo pair.
+
+    Returns ``left``/``right`` (float32 ``[H, W, 3]`` in [0, 1]), ``disparity`` (exact float32 left
+    disparity), ``occlusion`` (bool, left pixels not visible in the right view, out of frame
+    included) and the ``scene`` (to sample the continuous views). ``scene_kwargs`` go to
+    :func:`random_scene`.
+
+    ``photometric``: v2 passes both views through one shared camera (gain, white balance, gamma,
+    vignetting, blur, JPEG) with small per-view differences scaled by ``asymmetry`` and independent
+    sensor noise (:func:`~.camera.capture_pair`); v1 applies its independent per-view
+    gain/gamma/noise (``asymmetry`` is a v2 option).
+    """
+    _check_generator(generator)
+    if generator == "v1" and asymmetry != 1.0:
+        raise ValueError("asymmetry is an option of generator='v2' (v1 jitters each view independently)")
+    scene = random_scene(rng, size, max_disp, generator=generator, **scene_kwargs)
+    left, disparity, left_layer = scene.render("left")
+    right, _, _ = scene.render("right")
+    if photometric and generator == "v1":
+        left, right = photometric_jitter_v1(rng, left), photometric_jitter_v1(rng, right)
+    elif photometric:
+        left, right = capture_pair(rng, left, right, asymmetry)
+    return {
+        "left": left,
+        "right": right,
+        "disparity": disparity.astype(np.float32),
+        "occlusion": scene.occlusion(disparity, left_layer),
+        "scene": scene,
+    }
