@@ -441,7 +441,8 @@ def test_several_validation_sets_are_logged_under_their_labels(helper, tmp_path)
                         {"name": "synthetic", "label": "other", "options": {"n": 2, "size": [32, 64],
                                                                              "max_disp": 24, "seed": 4}}]}
     result = run_training(config_from_dict(raw), tmp_path / "run", train_set=helper.ShiftedPairs(8))
-    assert math.isfinite(result["val"]["epe"])
+    assert math.isfinite(result["val"]["epe"]) and set(result["val_all"]) == {"val", "val_other"}
+    assert result["val_all"]["val"] == result["val"]
     assert "thres2" in train_records(tmp_path / "run", "val_other")[1]
     summary = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert any("val_other EPE" in r.get("text", "") for r in summary)

@@ -186,6 +186,7 @@ class Trainer:
         self.resume_state: dict[str, Any] | None = None
         self.carried_state: dict[str, torch.Tensor] | None = None
         self.log = RunLog(self.out_dir, enabled=False)  # replaced by the run's log in fit()
+        self.last_validation: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ public
 
@@ -198,7 +199,7 @@ class Trainer:
                 last_val = self._run_stage(stage_index) or last_val
         finally:
             self.log.close()
-        return {"progress": asdict(self.progress), "val": last_val}
+        return {"progress": asdict(self.progress), "val": last_val, "val_all": self.last_validation}
 
     def epoch_batches(self) -> int:
         """Batches per epoch: the whole (per-process) sampler share, capped by ``steps_per_epoch``."""
@@ -281,6 +282,7 @@ class Trainer:
             train_stats = self._train_epoch(stage_index, epoch, train_model, optimizer, scaler, weights)
             self.progress.epoch, self.progress.batch = epoch + 1, 0
             every_val = self._maybe_validate(unwrap_model(train_model), epoch, stage.epochs)
+            self.last_validation = every_val or self.last_validation
             val = every_val.get("val", {})
             last_epoch = epoch + 1 == stage.epochs
             self._epoch_checkpoints(train_model, optimizer, scaler, val, epoch, last_epoch)
