@@ -13,7 +13,8 @@ from .checkpoint import CheckpointError
 from .errors import AcvStereoError
 
 # Command modules under acvstereo/commands, in the order `acvstereo --help` lists them.
-COMMANDS: tuple[str, ...] = ("demo", "predict", "models", "train", "synth", "evaluate", "profile", "benchmark", "export")
+COMMANDS: tuple[str, ...] = ("demo", "predict", "models", "train", "synth", "evaluate", "profile", "benchmark", "export",
+                             "serve")
 
 USER_ERRORS = (AcvStereoError, CheckpointError, ValueError, FileNotFoundError, PermissionError,
                IsADirectoryError, NotADirectoryError, FileExistsError)

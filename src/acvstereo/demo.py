@@ -22,7 +22,15 @@ from .io import write_pfm, write_png_rgb
 from .predict import DEFAULT_MODEL, StereoMatcher
 from .visualize import colorize, colorize_confidence, error_map, side_by_side
 
-__all__ = ["DemoScores", "load_motorcycle", "save_motorcycle_folder", "sgbm_disparity", "fill_from_left", "score", "run_demo"]
+__all__ = ["DemoScores", "MOTORCYCLE_CALIB", "load_motorcycle", "save_motorcycle_folder", "sgbm_disparity",
+           "fill_from_left", "score", "run_demo"]
+
+# The down-sampled pair's camera as scikit-image documents it, in Middlebury's calib.txt format.
+MOTORCYCLE_CALIB = (
+    "cam0=[994.978 0 311.193; 0 994.978 254.877; 0 0 1]\n"
+    "cam1=[994.978 0 342.279; 0 994.978 254.877; 0 0 1]\n"
+    "doffs=31.086\nbaseline=193.001\nwidth=741\nheight=500\n"
+)
 
 OUTPUT_FILES = ("disparity.pfm", "disparity.png", "confidence.png", "error.png", "sgbm.png", "figure.png")
 _MARKER = ".acvstereo-demo"

@@ -25,6 +25,7 @@ __all__ = [
     "PRECISIONS",
     "cpu_supports_bf16",
     "resolve_precision",
+    "available_precisions",
     "autocast",
     "prepare_model",
     "full_precision",
@@ -81,6 +82,13 @@ def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str
         RuntimeWarning, stacklevel=2,
     )
     return "fp32-fast"
+
+
+def available_precisions(device: torch.device | str = "cpu") -> list[str]:
+    """The precisions that run as asked on ``device``, i.e. those :func:`resolve_precision` keeps."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return [name for name in PRECISIONS if resolve_precision(name, device) == name]
 
 
 def autocast(precision: str, device: torch.device | str = "cpu") -> contextlib.AbstractContextManager:

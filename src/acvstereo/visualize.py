@@ -11,7 +11,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["colorize", "colorize_confidence", "error_map", "side_by_side"]
+__all__ = ["colorize", "colorize_confidence", "disparity_range", "error_map", "side_by_side"]
 
 # KITTI devkit `disp_error_image` colours: (lower, upper) of the normalised error, then RGB.
 _KITTI_ERROR_COLOURS = (
@@ -45,6 +45,21 @@ def _apply_colormap(normalised: np.ndarray, cmap: str) -> np.ndarray:
     return (colormap(np.clip(normalised, 0.0, 1.0))[..., :3] * 255.0 + 0.5).astype(np.uint8)
 
 
+def _valid_disparity(disparity: np.ndarray) -> np.ndarray:
+    return np.isfinite(disparity) & (disparity > 0)
+
+
+def disparity_range(disparity: np.ndarray) -> tuple[float, float]:
+    """The range :func:`colorize` maps by default: the minimum and the 99th percentile of the valid
+    (finite, positive) disparities; ``(0, 1)`` when none is valid."""
+    disparity = _as_map(disparity, "disparity")
+    valid = _valid_disparity(disparity)
+    if not valid.any():
+        return 0.0, 1.0
+    low, high = np.percentile(disparity[valid], (0, 99))
+    return float(low), float(high)
+
+
 def colorize(
     disparity: np.ndarray, vmin: float | None = None, vmax: float | None = None, cmap: str = "turbo"
 ) -> np.ndarray:
@@ -54,9 +69,9 @@ def colorize(
     few outliers from flattening the picture; pass both to compare maps on one scale.
     """
     disparity = _as_map(disparity, "disparity")
-    valid = np.isfinite(disparity) & (disparity > 0)
+    valid = _valid_disparity(disparity)
     if vmin is None or vmax is None:
-        low, high = np.percentile(disparity[valid], (0, 99)) if valid.any() else (0.0, 1.0)
+        low, high = disparity_range(disparity)
         vmin = low if vmin is None else vmin
         vmax = high if vmax is None else vmax
     span = max(float(vmax) - float(vmin), 1e-6)
