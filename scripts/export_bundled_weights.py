@@ -258,6 +258,9 @@ this run, with the total in brackets. `{model}_curve.png` plots it with SGBM's l
 
 ## Config of the fine-tuning run
 
+A synthetic dataset without a `generator` key comes from a run started before the generator was
+versioned: it is the first-generation generator (`generator: v1`).
+
 ```yaml
 {config}
 ```

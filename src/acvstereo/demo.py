@@ -1,10 +1,10 @@
 """The out-of-the-box demo: bundled weights vs OpenCV StereoSGBM on a real stereo pair with ground truth.
 
 The pair is Middlebury 2014 "Motorcycle" as scikit-image ships it (``skimage.data.stereo_motorcycle``,
-down-sampled ×4 to 741×500, disparities 7–60 px). It is never used for training or tuning: the bundled
-weights were trained on our synthetic generator only. Both methods are scored over every pixel with
-finite ground truth; SGBM's invalid pixels are filled from the left, as sparse methods are when scored
-as dense ones.
+down-sampled ×4 to 741×500, disparities 7–60 px). It is never used for training or tuning the
+bundled weights (their real training scenes are other Middlebury / ETH3D pairs, see
+``weights/fast_acvnet.md``). Both methods are scored over every pixel with finite ground truth;
+SGBM's invalid pixels are filled from the left, as sparse methods are when scored as dense ones.
 """
 from __future__ import annotations
 
@@ -15,15 +15,16 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 from . import metrics
 from .errors import InputError
-from .io import write_pfm, write_png_rgb
-from .predict import DEFAULT_MODEL, StereoMatcher
+from .io import to_float_rgb, write_pfm, write_png_rgb
+from .predict import DEFAULT_MODEL, StereoMatcher, normalized_input
 from .visualize import colorize, colorize_confidence, error_map, side_by_side
 
-__all__ = ["DemoScores", "MOTORCYCLE_CALIB", "load_motorcycle", "save_motorcycle_folder", "sgbm_disparity",
-           "fill_from_left", "score", "run_demo"]
+__all__ = ["DemoScores", "MOTORCYCLE_CALIB", "load_motorcycle", "motorcycle_inputs", "save_motorcycle_folder",
+           "sgbm_disparity", "fill_from_left", "score", "run_demo"]
 
 # The down-sampled pair's camera as scikit-image documents it, in Middlebury's calib.txt format.
 MOTORCYCLE_CALIB = (
@@ -59,6 +60,14 @@ def load_motorcycle(scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndar
         right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
         disparity = cv2.resize(disparity, size, interpolation=cv2.INTER_NEAREST) * np.float32(scale)
     return left, right, disparity
+
+
+def motorcycle_inputs(height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pair resized to ``height x width`` as model inputs (ImageNet-normalised ``[1,3,H,W]``);
+    ``acvstereo export onnx`` checks its graphs on it."""
+    left, right, _ = load_motorcycle()
+    return tuple(normalized_input(torch.from_numpy(to_float_rgb(view)).permute(2, 0, 1)[None], (height, width))
+                 for view in (left, right))
 
 
 def save_motorcycle_folder(root: str | Path) -> Path:
