@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pickle
 
+import numpy as np
 import pytest
 import torch
 
@@ -135,16 +136,76 @@ def test_non_strict_loading_takes_matching_keys_only(small_ckpt, released_state)
 def test_truncated_file_is_refused(tmp_path, small_ckpt):
     path = tmp_path / "truncated.ckpt"
     path.write_bytes(small_ckpt.read_bytes()[:100_000])
-    with pytest.raises(CheckpointError, match="truncated or not a checkpoint"):
+    with pytest.raises(CheckpointError, match="truncated or corrupt PyTorch zip file"):
         read_checkpoint(path)
 
 
-@pytest.mark.parametrize("content", [b"this is a text file, not weights\n", bytes(range(256)) * 8])
-def test_non_checkpoint_file_is_refused(tmp_path, content):
+NOT_A_CHECKPOINT = {
+    "text": b"this is a text file, not weights\n",
+    "a PNG image": b"\x89PNG\r\n\x1a\n" + bytes(range(256)),
+    "unrecognised bytes": np.random.default_rng(0).bytes(4096),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(NOT_A_CHECKPOINT))
+def test_non_checkpoint_file_is_refused(tmp_path, kind):
     path = tmp_path / "notes.ckpt"
-    path.write_bytes(content)
-    with pytest.raises(CheckpointError):
+    path.write_bytes(NOT_A_CHECKPOINT[kind])
+    with pytest.raises(CheckpointError, match=rf"notes.ckpt is not a checkpoint \({kind}\): expected a PyTorch"):
         read_checkpoint(path)
+
+
+def _half(path):
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    return path
+
+
+def test_truncated_pickle_and_safetensors_are_corrupt_not_unsafe(tmp_path):
+    from safetensors.torch import save_file
+
+    state = {"w": torch.ones(1000)}
+    legacy = tmp_path / "legacy.pth"
+    torch.save(state, legacy, _use_new_zipfile_serialization=False)
+    with pytest.raises(CheckpointError, match="legacy.pth is a truncated or corrupt PyTorch pickle file"):
+        read_checkpoint(_half(legacy))
+    weights = tmp_path / "weights.safetensors"
+    save_file(state, str(weights))
+    with pytest.raises(CheckpointError, match="weights.safetensors is a truncated or corrupt safetensors file"):
+        read_checkpoint(_half(weights))
+
+
+def test_zip_archive_that_is_not_a_checkpoint(tmp_path):
+    import zipfile
+
+    path = tmp_path / "archive.ckpt"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("readme.txt", "hello")
+    with pytest.raises(CheckpointError, match=r"is not a checkpoint \(a zip archive without PyTorch's data.pkl\)"):
+        read_checkpoint(path)
+
+
+class _TrainingConfig:
+    """What a trainer might pickle next to the weights: an object of its own class."""
+
+
+def test_pickle_of_a_custom_class_needs_code_and_is_refused(tmp_path):
+    path = tmp_path / "with_config.ckpt"
+    torch.save({"model": {"w": torch.zeros(1)}, "config": _TrainingConfig()}, path)
+    with pytest.raises(CheckpointError, match=r"needs code to be unpickled \(\S*_TrainingConfig\), which is refused"):
+        read_checkpoint(path)
+
+
+def test_incomplete_safetensors_names_what_is_missing(tmp_path, small_model):
+    from safetensors.torch import save_file
+
+    state = {k: v.contiguous() for k, v in small_model.state_dict().items()}
+    dropped = sorted(state)[:3]
+    path = tmp_path / "partial.safetensors"
+    save_file({k: v for k, v in state.items() if k not in dropped}, str(path))
+    with pytest.raises(CheckpointError) as info:
+        load_checkpoint(small_model, path)
+    assert str(info.value) == (f"{path} is incomplete: it has {len(state) - 3} of the {len(state)} tensors of "
+                               f"'acvnet_small' (3 missing, e.g. {dropped[0]!r})")
 
 
 class _WritesMarker:
@@ -167,7 +228,7 @@ def test_pickle_that_runs_code_is_refused(tmp_path, writer):
     else:
         with open(path, "wb") as handle:
             pickle.dump(payload, handle, protocol=2)
-    with pytest.raises(CheckpointError, match="refused"):
+    with pytest.raises(CheckpointError, match="needs code to be unpickled .*, which is refused for safety"):
         read_checkpoint(path)
     assert not marker.exists()
 
@@ -189,3 +250,39 @@ def test_checkpoint_without_state_dict_is_refused(tmp_path):
     torch.save({"model": {"w": "text"}}, path)
     with pytest.raises(CheckpointError, match="not tensors"):
         read_state_dict(path)
+
+
+@pytest.fixture(scope="module")
+def bad_checkpoints(tmp_path_factory):
+    """One file of every kind of bad checkpoint for ``fast_acvnet``, with its message's core."""
+    from safetensors.torch import save_file
+
+    folder = tmp_path_factory.mktemp("bad")
+    (folder / "notes.ckpt").write_text("learning rate 1e-3\n")
+    torch.save({"model": {"w": torch.ones(1000)}}, folder / "cut.ckpt")
+    _half(folder / "cut.ckpt")
+    torch.save({"model": {"w": torch.zeros(1)}, "config": _TrainingConfig()}, folder / "code.ckpt")
+    save_checkpoint(folder / "plus.ckpt", create_model("fast_acvnet_plus"))
+    state = {k: v.contiguous() for k, v in create_model("fast_acvnet").state_dict().items()}
+    save_file({k: v for k, v in state.items() if k != "beta"}, str(folder / "partial.safetensors"))
+    return folder, {
+        "notes.ckpt": "is not a checkpoint (text)",
+        "cut.ckpt": "is a truncated or corrupt PyTorch zip file",
+        "code.ckpt": "needs code to be unpickled",
+        "plus.ckpt": "it is a 'fast_acvnet_plus' checkpoint",
+        "partial.safetensors": "(1 missing, e.g. 'beta')",
+    }
+
+
+@pytest.mark.parametrize("name", ["notes.ckpt", "cut.ckpt", "code.ckpt", "plus.ckpt", "partial.safetensors"])
+def test_every_bad_checkpoint_is_one_line_and_exit_2(bad_checkpoints, name, tmp_path, capsys):
+    from acvstereo.cli import main
+
+    folder, messages = bad_checkpoints
+    output = tmp_path / "never.onnx"
+    argv = ["export", "onnx", "fast_acvnet", "--checkpoint", str(folder / name), "-o", str(output)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("acvstereo export: error: ") and err.count("\n") == 1, err
+    assert messages[name] in err and "Traceback" not in err
+    assert not output.exists()

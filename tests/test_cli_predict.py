@@ -296,7 +296,7 @@ def _bad_cases(tmp_path, checkpoint):
         ("wrong architecture", ["--model", MODEL, "--checkpoint", small_ckpt, left, right, "-o", out],
          "it is a 'acvnet_small' checkpoint"),
         ("truncated checkpoint", ["--model", MODEL, "--checkpoint", truncated_ckpt, left, right, "-o", out],
-         "not a readable PyTorch checkpoint"),
+         "is a truncated or corrupt PyTorch zip file"),
         ("no checkpoint, none bundled", ["--model", MODEL, left, right, "-o", out], "a checkpoint is required"),
         ("output under a regular file", [*model, left, right, "-o", regular / "sub"], "cannot create the output folder"),
         ("existing output", [*model, left, right, "-o", existing], "already exist"),
@@ -320,6 +320,13 @@ def _bad_cases(tmp_path, checkpoint):
         ("three inputs", [*model, left, right, left, "-o", out], "two inputs"),
         ("bad precision", [*model, left, right, "-o", out, "--precision", "fp8"], "precision must be one of"),
         ("bad device", [*model, left, right, "-o", out, "--device", "tpu-ish"], "unknown device"),
+        ("onnxruntime without a graph", ["--backend", "onnxruntime", left, right, "-o", out], "needs --onnx FILE"),
+        ("graph without onnxruntime", ["--onnx", tmp_path / "g.onnx", left, right, "-o", out],
+         "--onnx runs with --backend onnxruntime only"),
+        ("checkpoint with onnxruntime", [*model, "--backend", "onnxruntime", "--onnx", tmp_path / "g.onnx", left,
+                                         right, "-o", out], "--checkpoint is not read with --backend onnxruntime"),
+        ("missing graph", ["--backend", "onnxruntime", "--onnx", tmp_path / "g.onnx", left, right, "-o", out],
+         "ONNX file not found"),
     ]
 
 

@@ -175,6 +175,21 @@ def test_middlebury2014(tmp_path):
         ds.Middlebury2014(root, "F")
 
 
+def test_middlebury2014_quarter_resolution_and_the_error_naming_it(tmp_path):
+    quarter = tmp_path / "MiddEval3" / "trainingQ"
+    for scene in ("Adirondack", "Motorcycle"):
+        _scene(quarter / scene, quarter / scene)
+    assert [s.name for s in ds.Middlebury2014(tmp_path, resolution="Q").samples] == ["Adirondack", "Motorcycle"]
+    from_config = ds.create_dataset("middlebury2014", tmp_path, resolution="Q")  # a config's `options`
+    assert from_config.resolution == "Q" and len(from_config) == 2
+    with pytest.raises(InputError, match=r"expected trainingH/<scene>/im0.png, im1.png and disp0GT.pfm; "
+                                         r"found trainingQ/ — pass --resolution Q \(Python: resolution='Q'\)$"):
+        ds.Middlebury2014(tmp_path)
+    _scene(tmp_path / "MiddEval3" / "trainingF" / "Piano", tmp_path / "MiddEval3" / "trainingF" / "Piano")
+    with pytest.raises(InputError, match="found trainingF/, trainingQ/ — pass --resolution F or Q"):
+        ds.Middlebury2014(tmp_path, "H")
+
+
 def test_eth3d(tmp_path):
     for scene in ("delivery_area_1l", "facade_1s"):
         _scene(tmp_path / "two_view_training" / scene, tmp_path / "two_view_training_gt" / scene)

@@ -203,6 +203,37 @@ def test_middlebury_pads_top_left_and_scores_nonoccluded(tmp_path, model_and_che
     assert summary["bad2"] == pytest.approx(summary["thres2"])
 
 
+def test_middlebury_quarter_resolution(tmp_path, model_and_checkpoint, capsys):
+    model, checkpoint = model_and_checkpoint
+    root = tmp_path / "mb"
+    scene = root / "MiddEval3" / "trainingQ" / "Motorcycle"
+    nocc = _middlebury_style_scene(scene, scene, _pair(5, (40, 60)))
+    base = ["evaluate", "--dataset", "middlebury", "--root", str(root), "--checkpoint", str(checkpoint)]
+    assert main(base) == 2
+    assert "found trainingQ/ — pass --resolution Q" in capsys.readouterr().err
+    summary = _evaluate_cli(tmp_path, checkpoint, "middlebury", root, "--resolution", "Q")
+    pred = _pad_top_left_prediction(model, scene, (64, 64))
+    gt = read_pfm(scene / "disp0GT.pfm")
+    gt = np.where(np.isfinite(gt), gt, 0)
+    _assert_summary(summary, [metrics.standard_tally(pred, gt, nocc).merge(metrics.middlebury_tally(pred, gt, nocc))],
+                    ("bad2",))
+    assert summary["resolution"] == "Q"
+
+
+def test_bundled_weights_by_default_and_a_clear_error_without_them(tmp_path, capsys):
+    from acvstereo.checkpoint import bundled_checkpoint
+
+    root = tmp_path / "synth"
+    assert main(["synth", "--out", str(root), "--n", "1", "--size", "32x64", "--max-disp", "24"]) == 0
+    out = tmp_path / "bundled.json"
+    assert main(["evaluate", "--dataset", "folder", "--root", str(root), "--json", str(out), "--threads", "1"]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["model"] == "fast_acvnet" and summary["checkpoint"] == str(bundled_checkpoint("fast_acvnet"))
+    capsys.readouterr()
+    assert main(["evaluate", "--dataset", "folder", "--root", str(root), "--model", "acvnet"]) == 2
+    assert "no weights are bundled for 'acvnet' (bundled: fast_acvnet); pass --checkpoint" in capsys.readouterr().err
+
+
 def test_eth3d_layout(tmp_path, model_and_checkpoint):
     model, checkpoint = model_and_checkpoint
     root = tmp_path / "eth3d"
@@ -281,7 +312,8 @@ def test_cli_errors_are_one_line(tmp_path, model_and_checkpoint, capsys):
     base = ["evaluate", "--dataset", "folder", "--root", str(tmp_path), "--model", "fast_acvnet",
             "--checkpoint", str(checkpoint)]
     for extra, message in ((["--json", str(existing)], "already exists"), ([], "found no pairs"),
-                           (["--limit", "0"], "--limit")):
+                           (["--limit", "0"], "--limit"),
+                           (["--resolution", "Q"], "--resolution is for --dataset middlebury only")):
         assert main(base + extra) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1

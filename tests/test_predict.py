@@ -263,7 +263,8 @@ def test_checkpoint_of_another_architecture_fails_early(tmp_path):
 
 def test_missing_bundled_weights_say_a_checkpoint_is_required():
     assert not bundled_checkpoint(MODEL).exists()
-    with pytest.raises(CheckpointError, match="a checkpoint is required"):
+    with pytest.raises(CheckpointError, match=rf"a checkpoint is required: no weights are bundled for '{MODEL}' "
+                                              r"\(bundled: fast_acvnet\)"):
         StereoMatcher(MODEL)
 
 

@@ -1,25 +1,37 @@
-"""Reading, checking and writing checkpoints.
+"""Reading, checking and writing checkpoints, and the weights bundled with the package.
 
 Accepted inputs: the authors' released format ``{'model': {'module.<key>': tensor}, 'epoch', ...}``,
 a bare state dict (with or without the ``module.`` prefix), our own training checkpoints (same
-``{'model': ...}`` layout) and ``.safetensors`` files. Everything is loaded with
-``torch.load(..., weights_only=True)``: no pickled code is ever run.
+``{'model': ...}`` layout) and safetensors files. Everything is loaded with
+``torch.load(..., weights_only=True)``: no pickled code is ever run. A file that cannot be used is
+one ``CheckpointError`` line that says which of these it is: not a checkpoint at all, truncated or
+corrupt, a pickle that needs code, the weights of another architecture, or an incomplete state dict.
+
+Naming an architecture needs only the registry's table (``models.registration``), never
+``acvstereo.registry``, which builds on this module.
 """
 from __future__ import annotations
 
 import os
 import pickle
+import re
 import tempfile
 import zipfile
 from functools import lru_cache
+from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
 import torch
 from torch import nn
 
+from .models.registration import build_model, list_models
+
 __all__ = [
     "CheckpointError",
+    "bundled_checkpoint",
+    "bundled_models",
+    "resolve_checkpoint",
     "read_checkpoint",
     "read_state_dict",
     "load_checkpoint",
@@ -33,6 +45,51 @@ class CheckpointError(ValueError):
     """A checkpoint file is missing, unreadable, unsafe, or does not fit the model."""
 
 
+# ----------------------------------------------------------------------------- bundled weights
+
+def _weights_dir() -> Path:
+    return Path(str(resources.files("acvstereo"))) / "weights"
+
+
+def bundled_checkpoint(model: str) -> Path:
+    """Where the package keeps the bundled weights of ``model`` (``acvstereo/weights/<model>.safetensors``)."""
+    return _weights_dir() / f"{model}.safetensors"
+
+
+def bundled_models() -> list[str]:
+    """Sorted names of the models whose weights ship with the package."""
+    return sorted(path.stem for path in _weights_dir().glob("*.safetensors"))
+
+
+def resolve_checkpoint(model: str, checkpoint: str | os.PathLike | None) -> Path:
+    """The weights to load for ``model``: ``checkpoint`` if given, else the bundled weights.
+
+    Every user-facing entry point (``StereoMatcher``, ``predict``, ``evaluate``, ``export``) resolves
+    its weights here; a model without bundled weights is a ``CheckpointError`` naming those with.
+    """
+    if checkpoint is not None:
+        return Path(checkpoint)
+    bundled = bundled_checkpoint(model)
+    if not bundled.is_file():
+        raise CheckpointError(
+            f"a checkpoint is required: no weights are bundled for {model!r} (bundled: "
+            f"{', '.join(bundled_models()) or 'none'}); pass --checkpoint PATH (Python: checkpoint=PATH), "
+            f"e.g. the authors' released checkpoint"
+        )
+    return bundled
+
+
+# ----------------------------------------------------------------------------- reading
+
+_ZIP, _PICKLE, _SAFETENSORS = "PyTorch zip", "PyTorch pickle", "safetensors"
+# Leading bytes of files people pass by mistake, for the "not a checkpoint" message.
+_OTHER_FORMATS = {b"\x89PNG": "a PNG image", b"\xff\xd8\xff": "a JPEG image", b"PF\n": "a PFM file",
+                  b"Pf\n": "a PFM file"}
+_PRINTABLE = frozenset(range(32, 127)) | frozenset(b"\t\n\r")
+# How torch's weights-only unpickler names the global that a pickle would have to import and run.
+_UNSAFE_GLOBAL = re.compile(r"Unsupported global: GLOBAL (\S+)")
+
+
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """Load a checkpoint file safely and return the top-level dict (state dict under ``'model'``)."""
     path = Path(path)
@@ -40,20 +97,69 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint not found: {path}")
     if path.stat().st_size == 0:
         raise CheckpointError(f"checkpoint is an empty file: {path}")
-    if path.suffix == ".safetensors":
+    kind = _file_format(path)
+    if kind == _SAFETENSORS:
         return {"model": _read_safetensors(path)}
+    return _top_level(_torch_load(path, kind), path)
+
+
+def _file_format(path: Path) -> str:
+    """Which checkpoint format the file's leading bytes announce; ``CheckpointError`` if none."""
+    with open(path, "rb") as handle:
+        head = handle.read(16)
+    if head.startswith(b"PK\x03\x04"):
+        return _ZIP
+    if head[:1] == b"\x80" and head[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05"):
+        return _PICKLE
+    if head[8:9] == b"{":  # 8-byte header length, then the JSON header
+        return _SAFETENSORS
+    raise _not_a_checkpoint(path, _looks_like(head))
+
+
+def _looks_like(head: bytes) -> str:
+    known = next((kind for magic, kind in _OTHER_FORMATS.items() if head.startswith(magic)), None)
+    return known or ("text" if set(head) <= _PRINTABLE else "unrecognised bytes")
+
+
+def _not_a_checkpoint(path: Path, what: str) -> CheckpointError:
+    return CheckpointError(
+        f"{path} is not a checkpoint ({what}): expected a PyTorch file (torch.save) or a safetensors file"
+    )
+
+
+def _corrupt(path: Path, kind: str, reason: str) -> CheckpointError:
+    return CheckpointError(f"{path} is a truncated or corrupt {kind} file ({reason}); save or download it again")
+
+
+def _torch_load(path: Path, kind: str) -> Any:
+    if kind == _ZIP:
+        _check_zip(path)
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
+        needed = _UNSAFE_GLOBAL.search(str(exc))
+        if needed is None:
+            raise _corrupt(path, kind, _first_sentence(exc)) from None
         raise CheckpointError(
-            f"{path} is not a plain-tensor checkpoint: it needs code to be unpickled, which is refused "
-            f"for safety (weights_only=True). Re-save it as a state dict. ({_first_line(exc)})"
+            f"{path} needs code to be unpickled ({needed.group(1)}), which is refused for safety "
+            f"(weights_only=True); re-save its state dict: torch.save(model.state_dict(), path)"
         ) from None
-    except (RuntimeError, EOFError, IndexError, KeyError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise CheckpointError(
-            f"{path} is not a readable PyTorch checkpoint (truncated or not a checkpoint): "
-            f"{_first_line(exc)}"
-        ) from None
+    except (RuntimeError, EOFError, IndexError, KeyError, OSError, ValueError) as exc:
+        raise _corrupt(path, kind, _first_sentence(exc)) from None
+
+
+def _check_zip(path: Path) -> None:
+    """A zip that is cut off is corrupt; a whole zip without torch's ``data.pkl`` is something else."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except zipfile.BadZipFile:
+        raise _corrupt(path, _ZIP, "its zip directory is missing or damaged") from None
+    if not any(name.endswith("/data.pkl") for name in names):
+        raise _not_a_checkpoint(path, "a zip archive without PyTorch's data.pkl")
+
+
+def _top_level(obj: Any, path: Path) -> dict[str, Any]:
     if isinstance(obj, Mapping) and "model" in obj and isinstance(obj["model"], Mapping):
         return dict(obj)
     if isinstance(obj, Mapping) and "state_dict" in obj and isinstance(obj["state_dict"], Mapping):
@@ -70,13 +176,15 @@ def _read_safetensors(path: Path) -> dict[str, torch.Tensor]:
     try:
         return load_file(str(path), device="cpu")
     except (SafetensorError, OSError, ValueError) as exc:
-        raise CheckpointError(f"{path} is not a readable safetensors file: {_first_line(exc)}") from None
+        raise _corrupt(path, _SAFETENSORS, _first_sentence(exc)) from None
 
 
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+def _first_sentence(exc: BaseException, limit: int = 160) -> str:
+    text = " ".join(str(exc).split()).split(". ")[0]
+    return text[:limit] if text else f"{type(exc).__name__}: the data ends early"
 
+
+# ----------------------------------------------------------------------------- state dicts
 
 def _strip_prefix(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Drop the ``module.`` prefix that ``nn.DataParallel``/DDP adds to every key."""
@@ -104,21 +212,14 @@ def state_dict_signature(state: Mapping[str, torch.Tensor]) -> frozenset[tuple[s
 
 @lru_cache(maxsize=None)
 def _registered_signature(name: str) -> frozenset[tuple[str, tuple[int, ...]]]:
-    from .registry import create_model
-
     with torch.device("meta"):
-        model = create_model(name)
+        model = build_model(name)
     return state_dict_signature(model.state_dict())
 
 
 def _match_architecture(state: Mapping[str, torch.Tensor]) -> str | None:
-    from .registry import list_models
-
     signature = state_dict_signature(state)
-    for name in list_models():
-        if _registered_signature(name) == signature:
-            return name
-    return None
+    return next((name for name in list_models() if _registered_signature(name) == signature), None)
 
 
 def detect_architecture(path_or_state: str | os.PathLike | Mapping[str, torch.Tensor]) -> str | None:
@@ -134,8 +235,8 @@ def load_checkpoint(model: nn.Module, path: str | os.PathLike, *, strict: bool =
     """Load weights from ``path`` into ``model`` and return the checkpoint's other entries.
 
     With ``strict`` (the default) keys and shapes must match exactly; otherwise one clear
-    ``CheckpointError`` names the architecture the checkpoint belongs to. ``strict=False`` loads the
-    matching keys only (the reference's stage switches do this).
+    ``CheckpointError`` names the architecture the checkpoint belongs to, or says it is incomplete.
+    ``strict=False`` loads the matching keys only (the reference's stage switches do this).
     """
     ckpt = read_checkpoint(path)
     state = _state_of(ckpt, path)
@@ -157,6 +258,11 @@ def _check_fits(model: nn.Module, own: Mapping, state: Mapping, path) -> None:
         return
     expected = getattr(model, "model_name", type(model).__name__)
     found = _match_architecture(state)
+    if found is None and not (unexpected or wrong_shape):
+        raise CheckpointError(
+            f"{path} is incomplete: it has {len(state)} of the {len(own)} tensors of {expected!r} "
+            f"({len(missing)} missing, e.g. {missing[0]!r})"
+        )
     found_text = (
         f"it is a {found!r} checkpoint" if found else "its keys match no registered architecture"
     )
@@ -166,6 +272,8 @@ def _check_fits(model: nn.Module, own: Mapping, state: Mapping, path) -> None:
         f"{len(unexpected)} unexpected, {len(wrong_shape)} with other shapes){hint}"
     )
 
+
+# ----------------------------------------------------------------------------- writing
 
 def save_checkpoint(path: str | os.PathLike, model: nn.Module | Mapping[str, torch.Tensor], **extra: Any) -> Path:
     """Write ``{'model': state_dict, **extra}`` atomically (temporary file in the same folder + rename).

@@ -28,7 +28,7 @@ from torch import nn
 from tqdm import tqdm
 
 from . import metrics
-from .data.datasets import StereoDataset, create_dataset
+from .data.datasets import Middlebury2014, StereoDataset, create_dataset
 from .data.transforms import BottomRightCrop, Normalize, PadToMultiple, PadTopRight
 from .errors import InputError
 from .io import write_disparity
@@ -242,7 +242,9 @@ def evaluate(
 
     ``limit``: the first N images only; ``save_dir``: also write every prediction (see
     :func:`prediction_path`; existing files are refused unless ``overwrite``); ``min_size``
-    overrides the KITTI fixed padded size (e.g. ``(0, 0)`` for the next multiple only).
+    overrides the KITTI fixed padded size (e.g. ``(0, 0)`` for the next multiple only);
+    ``dataset_kwargs`` go to the dataset (e.g. ``{"resolution": "Q"}`` for Middlebury's MiddEval3
+    quarter resolution; the summary records the resolution scored).
     """
     protocol = _protocol(benchmark)
     if min_size is not None:
@@ -256,10 +258,11 @@ def evaluate(
         raise InputError(f"{len(existing)} prediction file(s) already exist (e.g. {existing[0]}); "
                          "pass --overwrite to replace them")
     multiple = int(getattr(model, "input_multiple", 32))
-    result = EvaluationResult(protocol, metrics.MetricAccumulator(),
-                              meta={"benchmark": protocol.name, "split": split or protocol.split,
-                                    "model": getattr(model, "model_name", type(model).__name__),
-                                    "max_disp": max_disp})
+    meta = {"benchmark": protocol.name, "split": split or protocol.split,
+            "model": getattr(model, "model_name", type(model).__name__), "max_disp": max_disp}
+    if isinstance(dataset, Middlebury2014):
+        meta["resolution"] = dataset.resolution
+    result = EvaluationResult(protocol, metrics.MetricAccumulator(), meta=meta)
     model.eval()
     for position, index in enumerate(tqdm(indices, desc=f"evaluate {protocol.name}", disable=not progress)):
         left, right, gt, valid, restore = prepare_inputs(*dataset[index], protocol, multiple)

@@ -8,6 +8,14 @@ which the cost volumes use. With ``dynamic=True`` batch, height and width are sy
 width must stay multiples of the model's ``input_multiple``); such a graph cannot loop over row
 chunks, so it holds ACVNet's full-resolution probability volume at once, which a static-size graph
 does not (``modules.chunking``).
+
+``acvstereo export onnx`` checks every graph it writes against the PyTorch model on a real image pair
+(the demo's Motorcycle pair, resized to the export size). Exact agreement is not expected: the Fast
+models' F2I top-k keeps 24 of 48 candidates, and near-ties between candidates flip under any other
+summation order. The check fails only where a user of the graph would notice: a mean |difference|
+above 0.01 px, or more than 0.5 % of the pixels off by more than 0.5 px. Trained weights pass it with
+room to spare; random weights with a nearly flat attention (the reference fixtures') may not, as their
+output moves that much when the input moves by 1e-6 (docs/benchmarks.md).
 """
 from __future__ import annotations
 
@@ -16,11 +24,14 @@ import io
 import os
 import tempfile
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
+
+from .errors import InputError
 
 __all__ = [
     "OPSET",
@@ -30,6 +41,7 @@ __all__ = [
     "export_onnx",
     "onnx_session",
     "run_onnx",
+    "ParityReport",
     "onnx_parity",
     "probe_torch_export",
 ]
@@ -37,9 +49,13 @@ __all__ = [
 OPSET = 18
 INPUT_NAMES = ("left", "right")
 OUTPUT_NAMES = ("disparity", "confidence")
-# Fraction of pixels within 1e-3 px needed for a parity check to pass (the fixture pass rule).
+# Reported: the fraction of pixels within the fixtures' parity tolerance.
 PARITY_TOLERANCE_PX = 1e-3
-PARITY_MIN_FRACTION = 0.99
+# The export check fails beyond these: mean |difference| (px), or this fraction of pixels off by
+# more than OFF_PX (px).
+MAX_MEAN_DIFF_PX = 0.01
+OFF_PX = 0.5
+MAX_OFF_FRACTION = 0.005
 
 
 class _EvalGraph(nn.Module):
@@ -136,18 +152,53 @@ def onnx_session(path: str | os.PathLike, threads: int | None = None):
 
 
 def run_onnx(session, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Run an exported graph: ImageNet-normalised ``[B,3,H,W]`` pair → ``(disparity, confidence)``."""
+    """Run an exported graph: ImageNet-normalised ``[B,3,H,W]`` pair → ``(disparity, confidence)``.
+
+    An input the graph does not take (a static graph given another size) is an ``InputError``.
+    """
+    from onnxruntime.capi.onnxruntime_pybind11_state import InvalidArgument
+
     feeds = {name: np.ascontiguousarray(t.detach().cpu().float().numpy()) for name, t in zip(INPUT_NAMES, (left, right))}
-    disparity, confidence = session.run(list(OUTPUT_NAMES), feeds)
+    try:
+        disparity, confidence = session.run(list(OUTPUT_NAMES), feeds)
+    except InvalidArgument as exc:
+        raise InputError(
+            f"the ONNX graph does not take a {'x'.join(map(str, left.shape))} input ({str(exc).splitlines()[0]}); "
+            f"export it at that size or with --dynamic"
+        ) from None
     return torch.from_numpy(disparity), torch.from_numpy(confidence)
 
 
-def onnx_parity(model: nn.Module, session, left: torch.Tensor, right: torch.Tensor) -> float:
-    """Fraction of disparity pixels where the graph is within 1e-3 px of the eager eval ``model``."""
+@dataclass(frozen=True)
+class ParityReport:
+    """How far an exported graph's disparities are from PyTorch's, over all pixels of a pair."""
+
+    within: float  # fraction within PARITY_TOLERANCE_PX
+    mean_diff: float  # px
+    max_diff: float  # px
+    off: float  # fraction off by more than OFF_PX
+
+    @property
+    def passed(self) -> bool:
+        """Within what matters to a user: mean |diff| <= 0.01 px and <= 0.5 % of pixels off by > 0.5 px."""
+        return self.mean_diff <= MAX_MEAN_DIFF_PX and self.off <= MAX_OFF_FRACTION
+
+    def __str__(self) -> str:
+        verdict = "ok" if self.passed else "FAILED"
+        return (f"{self.within:.2%} of pixels within {PARITY_TOLERANCE_PX:g} px of PyTorch, mean |diff| "
+                f"{self.mean_diff:.2g} px, max {self.max_diff:.2g} px, {self.off:.2%} off by > {OFF_PX:g} px "
+                f"({verdict}: fails beyond a mean of {MAX_MEAN_DIFF_PX:g} px or {MAX_OFF_FRACTION:.1%} "
+                f"of pixels off by > {OFF_PX:g} px)")
+
+
+def onnx_parity(model: nn.Module, session, left: torch.Tensor, right: torch.Tensor) -> ParityReport:
+    """Compare the graph's disparities with the eager eval ``model``'s on one input pair."""
     with torch.inference_mode():
         reference = model.eval()(left, right)[0]
     ours, _ = run_onnx(session, left, right)
-    return ((ours - reference).abs() <= PARITY_TOLERANCE_PX).float().mean().item()
+    diff = (ours - reference).abs()
+    return ParityReport(within=(diff <= PARITY_TOLERANCE_PX).float().mean().item(), mean_diff=diff.mean().item(),
+                        max_diff=diff.max().item(), off=(diff > OFF_PX).float().mean().item())
 
 
 def probe_torch_export(model: nn.Module, height: int, width: int) -> tuple[bool, str]:

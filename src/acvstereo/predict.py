@@ -11,22 +11,20 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .checkpoint import CheckpointError
+from .checkpoint import bundled_checkpoint, resolve_checkpoint
 from .errors import AcvStereoError, InputError
 from .geometry import disparity_to_depth, intrinsics_matrix, point_cloud
 from .precision import PRECISIONS, autocast, prepare_model, resolve_precision
 from .registry import create_model, model_entry
 from .visualize import colorize
 
-__all__ = ["StereoMatcher", "Prediction", "bundled_checkpoint", "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
+__all__ = ["StereoMatcher", "Prediction", "bundled_checkpoint", "normalized_input", "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -37,23 +35,6 @@ DEFAULT_MODEL = "fast_acvnet"
 BACKENDS = ("torch", "onnxruntime")
 
 
-def bundled_checkpoint(model: str) -> Path:
-    """Where the package keeps the bundled weights of ``model`` (``acvstereo/weights/<model>.safetensors``)."""
-    return Path(str(resources.files("acvstereo"))) / "weights" / f"{model}.safetensors"
-
-
-def _resolve_checkpoint(model: str, checkpoint: str | os.PathLike | None) -> Path:
-    if checkpoint is not None:
-        return Path(checkpoint)
-    bundled = bundled_checkpoint(model)
-    if not bundled.is_file():
-        raise CheckpointError(
-            f"a checkpoint is required: no weights are bundled for {model!r} ({bundled} is absent); "
-            f"pass checkpoint=PATH / --checkpoint PATH, e.g. the authors' released checkpoint"
-        )
-    return bundled
-
-
 def _resolve_device(device: str | torch.device) -> torch.device:
     try:
         device = torch.device(device)
@@ -62,6 +43,17 @@ def _resolve_device(device: str | torch.device) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"device {device} requested but CUDA is not available here")
     return device
+
+
+def normalized_input(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``[B,3,H,W]`` float RGB in [0, 1] as the model takes it: resized to ``size`` (bilinear,
+    antialiased when shrinking) and ImageNet-normalised."""
+    if tuple(images.shape[-2:]) != tuple(size):
+        shrinking = size[0] < images.shape[-2]
+        images = F.interpolate(images, size=size, mode="bilinear", align_corners=False, antialias=shrinking)
+    mean = torch.tensor(IMAGENET_MEAN, device=images.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=images.device).view(1, 3, 1, 1)
+    return (images - mean) / std
 
 
 @dataclass
@@ -210,10 +202,8 @@ class StereoMatcher:
             self._session = onnx_session(onnx_path)
         else:
             self.precision = resolve_precision(precision, self.device)
-            network = create_model(model, max_disp=max_disp, checkpoint=_resolve_checkpoint(model, checkpoint))
+            network = create_model(model, max_disp=max_disp, checkpoint=resolve_checkpoint(model, checkpoint))
             self.model = prepare_model(network.eval().to(self.device), self.precision)
-        self._mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
-        self._std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
 
     def predict(
         self, left: Any, right: Any, scale: float = 1.0, batch_size: int = 4
@@ -253,10 +243,7 @@ class StereoMatcher:
     def _prepare(self, images: Sequence[np.ndarray], scaled: tuple[int, int]) -> torch.Tensor:
         """Stack, resize, normalise and pad (zeros, top/right) a batch of float RGB images."""
         tensor = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).to(self.device)
-        if tuple(tensor.shape[-2:]) != scaled:
-            shrinking = scaled[0] < tensor.shape[-2]
-            tensor = F.interpolate(tensor, size=scaled, mode="bilinear", align_corners=False, antialias=shrinking)
-        tensor = (tensor - self._mean) / self._std
+        tensor = normalized_input(tensor, scaled)
         pad_top = -scaled[0] % self.input_multiple
         pad_right = -scaled[1] % self.input_multiple
         return F.pad(tensor, (0, pad_right, pad_top, 0))

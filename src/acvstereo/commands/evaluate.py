@@ -6,8 +6,11 @@ from pathlib import Path
 
 import torch
 
+from ..checkpoint import resolve_checkpoint
+from ..data.datasets import MIDDLEBURY_RESOLUTIONS
 from ..errors import InputError
 from ..evaluation import PROTOCOLS, evaluate
+from ..predict import DEFAULT_MODEL
 from ..registry import create_model
 
 
@@ -21,8 +24,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--dataset", required=True, choices=sorted(PROTOCOLS), help="benchmark")
     parser.add_argument("--root", required=True, help="dataset root (folder: a folder or a list file)")
     parser.add_argument("--split", help="split (default: sceneflow test, KITTI val, middlebury training, eth3d train)")
-    parser.add_argument("--model", required=True, help="registered model name")
-    parser.add_argument("--checkpoint", required=True, help="checkpoint file (released format or ours)")
+    parser.add_argument("--resolution", choices=MIDDLEBURY_RESOLUTIONS,
+                        help="Middlebury only: the MiddEval3 resolution, F full, H half (default: the "
+                             "paper's protocol) or Q quarter")
+    parser.add_argument("--model", default=DEFAULT_MODEL,
+                        help=f"registered model name (default {DEFAULT_MODEL}: the bundled weights)")
+    parser.add_argument("--checkpoint",
+                        help="checkpoint file, released format or ours (default: the model's bundled weights)")
     parser.add_argument("--max-disp", type=int, default=192, help="maximum disparity (default 192)")
     parser.add_argument("--limit", type=int, help="evaluate the first N images only")
     parser.add_argument("--csv", metavar="PATH", help="write per-image metrics as CSV")
@@ -39,6 +47,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
         raise InputError(f"--limit must be at least 1, got {args.limit}")
     if args.threads is not None and args.threads < 1:
         raise InputError(f"--threads must be at least 1, got {args.threads}")
+    if args.resolution and args.dataset != "middlebury":
+        raise InputError(f"--resolution is for --dataset middlebury only, not {args.dataset}")
     for option, path in (("--csv", args.csv), ("--json", args.json)):
         if path and Path(path).exists() and not args.overwrite:
             raise InputError(f"{option} file already exists: {path} (pass --overwrite to replace it)")
@@ -54,10 +64,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"unknown --device {args.device!r}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"--device {args.device} asked for, but CUDA is not available")
-    model = create_model(args.model, max_disp=args.max_disp, checkpoint=args.checkpoint).to(device)
+    checkpoint = resolve_checkpoint(args.model, args.checkpoint)
+    model = create_model(args.model, max_disp=args.max_disp, checkpoint=checkpoint).to(device)
+    options = {"resolution": args.resolution} if args.resolution else {}
     result = evaluate(model, args.dataset, args.root, args.split, max_disp=args.max_disp, limit=args.limit,
-                      save_dir=args.save_dir, overwrite=args.overwrite)
-    result.meta["checkpoint"] = str(args.checkpoint)
+                      save_dir=args.save_dir, overwrite=args.overwrite, dataset_kwargs=options)
+    result.meta["checkpoint"] = str(checkpoint)
     print(result.table())
     if args.csv:
         result.write_csv(args.csv)

@@ -1,18 +1,26 @@
-"""``acvstereo export onnx MODEL --checkpoint C -o FILE``: an ONNX graph, checked through onnxruntime."""
+"""``acvstereo export onnx [MODEL] [--checkpoint C] -o FILE``: an ONNX graph, checked through onnxruntime."""
 from __future__ import annotations
 
 import argparse
+
+from ..export import MAX_MEAN_DIFF_PX, MAX_OFF_FRACTION, OFF_PX
+from ..predict import DEFAULT_MODEL
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "export", help="export a model to ONNX",
-        description="Export the eval model (outputs: disparity, confidence) to ONNX, then check it "
-                    "against PyTorch through onnxruntime on a random pair of the traced size.",
+        description="Export the eval model (outputs: disparity, confidence) to ONNX, then check it against "
+                    "PyTorch through onnxruntime on a real pair (the demo's Motorcycle pair, resized to the "
+                    "export size). It reports the fraction of pixels within 1e-3 px and the mean and max "
+                    f"|difference|, and exits with status 1 if the mean exceeds {MAX_MEAN_DIFF_PX:g} px or more "
+                    f"than {MAX_OFF_FRACTION:.1%} of the pixels are off by more than {OFF_PX:g} px (exact "
+                    "agreement is not expected: top-k near-ties flip under another summation order).",
     )
     parser.add_argument("format", choices=("onnx",), help="export format")
-    parser.add_argument("model", metavar="MODEL", help="registered model name")
-    parser.add_argument("--checkpoint", required=True, help="checkpoint file (released format or ours)")
+    parser.add_argument("model", metavar="MODEL", nargs="?", default=DEFAULT_MODEL,
+                        help=f"registered model name (default {DEFAULT_MODEL}: the bundled weights)")
+    parser.add_argument("--checkpoint", help="checkpoint file (default: the model's bundled weights)")
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help="the .onnx file to write")
     parser.add_argument("--height", type=int, default=384, help="input height (default 384)")
     parser.add_argument("--width", type=int, default=1248, help="input width (default 1248)")
@@ -25,19 +33,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..export import (PARITY_MIN_FRACTION, example_pair, export_onnx, onnx_parity, onnx_session,
-                          probe_torch_export)
+    from ..checkpoint import resolve_checkpoint
+    from ..demo import motorcycle_inputs
+    from ..export import export_onnx, onnx_parity, onnx_session, probe_torch_export
     from ..registry import create_model
 
-    model = create_model(args.model, max_disp=args.max_disp, checkpoint=args.checkpoint).eval()
+    checkpoint = resolve_checkpoint(args.model, args.checkpoint)
+    model = create_model(args.model, max_disp=args.max_disp, checkpoint=checkpoint).eval()
     path = export_onnx(model, args.output, height=args.height, width=args.width, dynamic=args.dynamic,
                        overwrite=args.overwrite)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB, {'dynamic' if args.dynamic else 'static'} "
-          f"{args.height}x{args.width})")
+          f"{args.height}x{args.width}, {args.model} weights from {checkpoint})")
     if args.torch_export:
         print(probe_torch_export(model, args.height, args.width)[1])
-    left, right = example_pair(model, args.height, args.width)
-    fraction = onnx_parity(model, onnx_session(path), left, right)
-    verdict = "ok" if fraction >= PARITY_MIN_FRACTION else "FAILED"
-    print(f"onnxruntime parity: {fraction:.2%} of pixels within 1e-3 px of PyTorch ({verdict})")
-    return 0 if verdict == "ok" else 1
+    report = onnx_parity(model, onnx_session(path), *motorcycle_inputs(args.height, args.width))
+    print(f"onnxruntime check on the Motorcycle pair at {args.height}x{args.width}: {report}")
+    return 0 if report.passed else 1

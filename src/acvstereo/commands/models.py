@@ -17,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_list(args: argparse.Namespace) -> int:
-    from ..predict import bundled_checkpoint
+    from ..checkpoint import bundled_checkpoint
     from ..registry import list_models, model_entry
 
     names = list_models(args.pattern)

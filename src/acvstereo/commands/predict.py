@@ -10,7 +10,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..errors import InputError
-from ..predict import DEFAULT_MODEL
+from ..predict import BACKENDS, DEFAULT_MODEL
 from ..pairs import StereoPair, VideoPairs, pairs_from_globs, pairs_from_list, pairs_from_paths, pairs_from_side_by_side
 
 # Output flag -> file-name suffix; every pair NAME writes OUT/NAME<suffix>.
@@ -40,6 +40,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     model.add_argument("--model", default=DEFAULT_MODEL,
                        help=f"registered model name (default {DEFAULT_MODEL}: the bundled weights)")
     model.add_argument("--checkpoint", help="checkpoint file (default: the bundled weights)")
+    model.add_argument("--backend", choices=BACKENDS, default="torch",
+                       help="torch (default) or onnxruntime: run the --onnx graph on CPU, fp32")
+    model.add_argument("--onnx", metavar="FILE",
+                       help="graph from `acvstereo export onnx` (for --backend onnxruntime; --model must name "
+                            "the exported architecture, for its padding)")
     model.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, …")
     model.add_argument("--max-disp", default="192", help="maximum disparity (default 192)")
     model.add_argument("--precision", default="fp32", help="fp32 (exact), fp32-fast, bf16 or fp16")
@@ -70,6 +75,15 @@ def _number(text: str | None, option: str, kind: Callable = float) -> float | No
     if not np.isfinite(value) or value <= 0:
         raise InputError(f"{option} must be positive, got {text!r}")
     return value
+
+
+def _check_backend(args: argparse.Namespace) -> None:
+    if args.backend == "onnxruntime" and not args.onnx:
+        raise InputError("--backend onnxruntime needs --onnx FILE (make one with `acvstereo export onnx`)")
+    if args.backend == "onnxruntime" and args.checkpoint:
+        raise InputError("--checkpoint is not read with --backend onnxruntime: the weights are in the --onnx graph")
+    if args.onnx and args.backend != "onnxruntime":
+        raise InputError("--onnx runs with --backend onnxruntime only")
 
 
 def _resolve_pairs(args: argparse.Namespace) -> list[StereoPair] | VideoPairs:
@@ -196,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..predict import StereoMatcher
 
+    _check_backend(args)
     scale = _number(args.scale, "--scale")
     max_disp = int(_number(args.max_disp, "--max-disp", int))
     pairs = _resolve_pairs(args)
@@ -204,8 +219,8 @@ def run(args: argparse.Namespace) -> int:
     folder = _prepare_output_dir(args.output)
     if not args.overwrite:
         _refuse_existing(folder / f"{name}{suffix}" for name in _pair_names(pairs) for suffix in suffixes)
-    matcher = StereoMatcher(args.model, checkpoint=args.checkpoint, device=args.device,
-                            max_disp=max_disp, precision=args.precision)
+    matcher = StereoMatcher(args.model, checkpoint=args.checkpoint, device=args.device, max_disp=max_disp,
+                            precision=args.precision, backend=args.backend, onnx_path=args.onnx)
     count = 0
     for pair in tqdm(pairs, total=len(pairs), desc="predict", unit="pair", disable=None):
         prediction = matcher.predict(pair.left, pair.right, scale=scale)

@@ -282,26 +282,42 @@ def _scene_samples(scenes_dir: Path, gt_dir: Path | None, gt_names: Sequence[str
     return samples
 
 
+MIDDLEBURY_RESOLUTIONS = ("F", "H", "Q")
+
+
 class Middlebury2014(StereoDataset):
     """Middlebury 2014 in the MiddEval3 layout: ``<split><resolution>/<scene>/im0.png, im1.png,
     disp0GT.pfm, mask0nocc.png, calib.txt`` (resolution F full, H half, Q quarter).
 
     Splits: ``training`` (15 scenes with ground truth), ``additional`` (the extra 2014 scenes, ground
     truth ``disp0GT.pfm`` or ``disp0.pfm``; with resolution F also ``additional/``) and ``test``.
-    Defaults to half resolution, the one the reference evaluation uses.
+    Defaults to half resolution, the one the reference evaluation uses; when its folder holds no
+    scenes, the error names the resolutions that are there.
     """
 
     def __init__(self, root: PathLike, resolution: str = "H", split: str = "training",
                  transform: Transform | None = None) -> None:
         root = _existing_root(root, "Middlebury 2014")
         root = _child_dir(root, "MiddEval3") or root
-        _choice(resolution, ("F", "H", "Q"), "Middlebury resolution")
+        _choice(resolution, MIDDLEBURY_RESOLUTIONS, "Middlebury resolution")
         _choice(split, ("training", "additional", "test"), "Middlebury split")
+        self.resolution = resolution
         names = [f"{split}{resolution}"] + (["additional"] if split == "additional" and resolution == "F" else [])
         scenes_dir = next((root / n for n in names if (root / n).is_dir()), root / names[0])
         samples = _scene_samples(scenes_dir, None if split == "test" else scenes_dir, ("disp0GT.pfm", "disp0.pfm"))
-        expected = f"{names[0]}/<scene>/im0.png, im1.png" + ("" if split == "test" else " and disp0GT.pfm")
+        expected = (f"{names[0]}/<scene>/im0.png, im1.png" + ("" if split == "test" else " and disp0GT.pfm")
+                    + _other_resolutions(root, split, resolution))
         super().__init__(_require_samples(samples, root, expected), transform)
+
+
+def _other_resolutions(root: Path, split: str, resolution: str) -> str:
+    """The error's hint when ``<split><resolution>/`` has no scenes: the other resolutions present."""
+    found = [r for r in MIDDLEBURY_RESOLUTIONS if r != resolution and (root / f"{split}{r}").is_dir()]
+    if not found:
+        return ""
+    folders = ", ".join(f"{split}{r}/" for r in found)
+    choices = " or ".join(found)
+    return f"; found {folders} — pass --resolution {choices} (Python: resolution={found[0]!r})"
 
 
 class ETH3D(StereoDataset):

@@ -28,8 +28,8 @@ from ..modules.regression import (
     upsampled_regression,
 )
 from ..modules.volumes import groupwise_correlation_volume
-from ..registry import register_model
 from ._checks import check_stereo_pair
+from .registration import register_model
 
 __all__ = ["ACVNet", "acvnet", "acvnet_small"]
 

@@ -30,9 +30,9 @@ from ..modules.superpixel import superpixel_upsample
 from ..modules.topk_regression import attention_regression, hypothesis_confidence, topk_regression
 from ..modules.vap import VolumeAttentionPropagation
 from ..modules.volumes import groupwise_correlation_volume, l2_normalize_groups
-from ..registry import register_model
 from ._checks import check_stereo_pair
 from .gwcnet import deep_supervision_weights
+from .registration import register_model
 
 __all__ = ["FastACVNet", "FastACVNetPlus", "fast_acvnet", "fast_acvnet_plus", "fast_cascade"]
 

@@ -10,8 +10,8 @@ from ..modules.aggregation import StackedHourglassAggregation
 from ..modules.baseline_volumes import CombinedVolume
 from ..modules.disparity_prediction import SoftArgminPrediction, VAPPrediction
 from ..modules.stereo_features import ResNetStereoFeatures
-from ..registry import register_model
 from .cost_volume_net import CostVolumeNet
+from .registration import register_model
 
 __all__ = ["gwc_network", "deep_supervision_weights", "check_max_disp", "gwcnet", "gwcnet_vap"]
 

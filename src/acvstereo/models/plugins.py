@@ -27,10 +27,10 @@ from ..modules.acv_volume import AttentionConcatVolume
 from ..modules.disparity_prediction import HypothesisPrediction, SoftArgminPrediction
 from ..modules.fast_acv_volume import FastAttentionConcatVolume
 from ..modules.stereo_features import MATCHING_CHANNELS
-from ..registry import register_model
 from .cost_volume_net import CostVolumeNet
 from .gwcnet import check_max_disp, gwc_network
 from .psmnet import PSM_FEATURE_CHANNELS, psm_network
+from .registration import register_model
 
 __all__ = [
     "gwc_acv", "gwcnet_acv", "gwc_att", "gwc_att_hg", "gwc_att_hg_s", "psmnet_acv",

@@ -10,9 +10,9 @@ from ..modules.aggregation import PSMAggregation
 from ..modules.baseline_volumes import ConcatenationVolume
 from ..modules.disparity_prediction import SoftArgminPrediction, VAPPrediction
 from ..modules.stereo_features import ResNetStereoFeatures
-from ..registry import register_model
 from .cost_volume_net import CostVolumeNet
 from .gwcnet import check_max_disp, deep_supervision_weights
+from .registration import register_model
 
 __all__ = ["psm_network", "psmnet", "psmnet_vap"]
 
