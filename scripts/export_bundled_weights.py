@@ -7,8 +7,8 @@ Reads ``best.ckpt`` of the run (best EPE on the first validation set: the held-o
 ``src/acvstereo/weights/<model>.safetensors`` atomically, scores it in fp32 (what users run) against
 OpenCV StereoSGBM on the held-out real validation scenes and on the demo's Motorcycle pair (never
 trained or tuned on), and writes the model card ``<model>.md`` and the curve ``<model>_curve.png``.
-The run folder's ``init.json`` (written by scripts/train_bundled_weights.sh when the run starts from
-the committed weights) says how many steps those weights already had.
+The run folder's ``init.json`` (``--record-warm-start MODEL``, which scripts/train_bundled_weights.sh
+runs when a run starts from the committed weights) says how many steps those weights already had.
 """
 from __future__ import annotations
 
@@ -44,7 +44,17 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("run", type=Path, help="training run folder (has best.ckpt, metrics.jsonl)")
     parser.add_argument("--last", action="store_true", help="export last.ckpt instead of best.ckpt")
     parser.add_argument("--hardware", default="", help="extra hardware note for the card")
+    parser.add_argument("--record-warm-start", metavar="MODEL",
+                        help="only write RUN/init.json: the committed weights of MODEL that a fresh run starts from")
     return parser.parse_args()
+
+
+def record_warm_start(run: Path, model: str) -> None:
+    """``run/init.json``: how many steps the committed weights of ``model`` already had."""
+    meta = weights_metadata(WEIGHTS_DIR / f"{model}.safetensors")
+    run.mkdir(parents=True, exist_ok=True)
+    record = {"total_steps": int(meta.get("total_steps", meta.get("steps", 0))), "weights": meta}
+    (run / "init.json").write_text(json.dumps(record))
 
 
 def write_safetensors(path: Path, state: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
@@ -171,6 +181,8 @@ def real_table(rows: list[dict], means: dict[str, float]) -> str:
 
 def main() -> None:
     args = parse_args()
+    if args.record_warm_start:
+        return record_warm_start(args.run, args.record_warm_start)
     source = args.run / ("last.ckpt" if args.last else "best.ckpt")
     checkpoint = read_checkpoint(source)
     model_name = checkpoint["model_name"]

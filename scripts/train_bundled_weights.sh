@@ -14,15 +14,7 @@ run=runs/bundled_fast_acvnet
 .venv/bin/python -c "from acvstereo.demo import save_motorcycle_folder; save_motorcycle_folder('runs/monitor/motorcycle')"
 if [ ! -f "$run/last.ckpt" ] && [ ! -f "$run/init.json" ]; then
   # A fresh run warm-starts from the committed weights: remember how many steps they already had.
-  mkdir -p "$run"
-  .venv/bin/python - "$run/init.json" <<'PY'
-import json, sys
-from safetensors import safe_open
-from acvstereo.predict import bundled_checkpoint
-with safe_open(str(bundled_checkpoint("fast_acvnet")), "pt") as handle:
-    meta = handle.metadata() or {}
-json.dump({"total_steps": int(meta.get("total_steps", meta.get("steps", 0))), "weights": meta}, open(sys.argv[1], "w"))
-PY
+  .venv/bin/python scripts/export_bundled_weights.py "$run" --record-warm-start fast_acvnet
 fi
 .venv/bin/acvstereo train --config bundled_fast_acvnet --out "$run" --resume auto "$@"
 if [ "${TRAIN_ONLY:-0}" != 1 ]; then .venv/bin/python scripts/export_bundled_weights.py "$run"; fi

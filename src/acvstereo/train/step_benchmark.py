@@ -15,7 +15,7 @@ from torch.utils.data import Dataset
 
 from .config import config_from_dict, validate_config
 from .distributed import DistributedContext
-from .trainer import Trainer, training_precision
+from .trainer import Trainer
 
 __all__ = ["TRAIN_PRECISIONS", "benchmark_train_step"]
 
@@ -62,12 +62,11 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
         times = trainer.time_steps(repeats, warmup)
     finally:
         torch.set_num_threads(previous_threads)
-    amp, channels_last, note = training_precision(config.amp, torch.device(device))
     median = statistics.median(times)
     return {
         "model": model, "batch": batch, "size": [height, width], "threads": threads, "device": device,
-        "precision_asked": precision, "precision": "fp32" if amp == "none" else amp,
-        "channels_last": channels_last, "precision_note": note,
+        "precision_asked": precision, "precision": "fp32" if trainer.amp == "none" else trainer.amp,
+        "channels_last": trainer.channels_last, "precision_note": trainer.precision_note,
         "train_step_s": median, "times_s": times, "warmup": warmup,
         "steps_per_s": 1 / median, "samples_per_s": batch / median,
     }
