@@ -17,8 +17,8 @@ from acvstereo import create_model
 from acvstereo.cli import main
 from acvstereo.errors import InputError
 from acvstereo.demo import motorcycle_inputs
-from acvstereo.export import (INPUT_NAMES, example_pair, export_onnx, onnx_parity, onnx_session, probe_torch_export,
-                              run_onnx)
+from acvstereo.export import (INPUT_NAMES, Difference, ParityReport, example_pair, export_onnx, float64_disparity,
+                              onnx_parity, onnx_session, probe_torch_export, run_onnx)
 from acvstereo.predict import StereoMatcher
 from conftest import assert_parity
 
@@ -70,18 +70,11 @@ def graphs(reference_dir, cli_exports):
 
 
 # The fixtures' random weights give Fast-ACVNet(+) a nearly flat attention (logits' std 0.015 / 0.07):
-# F2I's choice of 24 of 48 candidates is then decided by near-ties (36 % / 5 % of 1/4-resolution
-# pixels have a relative gap < 1e-5 at the 24th). On the real pair at the fixture size the graphs are
-# off by > 0.5 px on 0.92 % / 0.94 % of pixels (mean 0.017 / 0.027 px): no further than PyTorch is from
-# itself with the input moved by 1e-6 (0.48 % / 0.44 %, mean 0.018 / 0.037 px), but beyond the check's
-# tolerance. The bundled (trained) weights pass by far (test_cli_exports_the_bundled_weights...).
-FLAT_ATTENTION = {"fast_acvnet", "fast_acvnet_plus"}
-
-
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(reason="random weights: flat attention, F2I decided by near-ties",
-                                            strict=False)) if n in FLAT_ATTENTION else n for n in MODELS
-])
+# F2I's choice of 24 of 48 candidates is then decided by near-ties, and on the real pair at the fixture
+# size their graphs are off by > 0.5 px on 0.92 % / 0.94 % of pixels, beyond the user tolerance. They
+# pass because the graph is as near the float64 result as PyTorch's float32 is (0.48 % vs 0.44 %,
+# 0.44 % vs 0.50 %): the check's rounding rule (test_rounding_rule_* below).
+@pytest.mark.parametrize("name", MODELS)
 def test_cli_check_passes_on_the_fixture_checkpoints(cli_exports, name):
     _, status, output = cli_exports[name]
     print(output)
@@ -137,7 +130,7 @@ def test_dynamic_graph_takes_another_batch_and_size(graphs, reference_dir):
     crop = lambda x: x[..., 16:144, 32:256]  # noqa: E731  (a real 128x224 crop)
     left = torch.cat([crop(case["left"]), crop(case["left"]).flip(-1)])
     right = torch.cat([crop(case["right"]), crop(case["right"]).flip(-1)])
-    assert onnx_parity(model, session, left, right).within >= 0.99
+    assert onnx_parity(model, session, left, right).to_pytorch.within >= 0.99
 
 
 def test_cli_export_keeps_existing_files(graphs, reference_dir, capsys):
@@ -215,8 +208,12 @@ class _ErringSession:
 
 @pytest.fixture(scope="module")
 def small_model_and_pair():
-    torch.manual_seed(0)
-    return create_model("fast_acvnet").eval(), motorcycle_inputs(64, 96)
+    """The bundled (trained) weights: their float32 result is as good as exact (a randomly initialised
+    model's is not: its float32 disparities are 4 px from its float64 ones), so only the error that a
+    test adds counts."""
+    from acvstereo.checkpoint import bundled_checkpoint
+
+    return create_model("fast_acvnet", checkpoint=bundled_checkpoint("fast_acvnet")).eval(), motorcycle_inputs(64, 96)
 
 
 @pytest.mark.parametrize("value, share, passed", [
@@ -232,8 +229,49 @@ def test_check_fails_only_beyond_what_matters(small_model_and_pair, value, share
     error[:, : round(share * error.numel())] = value
     report = onnx_parity(model, _ErringSession(model, error.view(1, 64, 96)), left, right)
     assert report.passed is passed, str(report)
-    assert report.max_diff == pytest.approx(value, abs=1e-4)  # float32 disparities of tens of px
+    assert report.to_pytorch.max == pytest.approx(value, abs=1e-4)  # float32 disparities of tens of px
     assert ("(ok:" if passed else "(FAILED:") in str(report)
+
+
+def _difference(mean, off):
+    return Difference(within=0.9, mean=mean, max=3.0, off=off)
+
+
+@pytest.mark.parametrize("graph, pytorch, passed", [
+    ((0.009, 0.0048), (0.009, 0.0044), True),   # the fast_acvnet fixture: as near float64 as PyTorch
+    ((0.016, 0.0044), (0.011, 0.0050), True),   # fast_acvnet_plus: within the tolerance of PyTorch's error
+    ((0.025, 0.0044), (0.011, 0.0050), False),  # 0.014 px farther on average than PyTorch's float32
+    ((0.009, 0.0100), (0.009, 0.0044), False),  # 0.56 % more pixels off by > 0.5 px
+])
+def test_rounding_rule_compares_the_graphs_error_with_pytorchs_own(graph, pytorch, passed):
+    report = ParityReport(_difference(0.017, 0.0092), _difference(*graph), _difference(*pytorch))
+    assert not report.to_pytorch.within_tolerance
+    assert report.passed is passed and report.as_exact_as_pytorch is passed
+    assert ("(ok:" if passed else "(FAILED:") in str(report) and "against PyTorch in float64" in str(report)
+    assert ("under rounding alone" in str(report)) is passed
+
+
+def test_rounding_rule_needs_the_float64_result():
+    assert not ParityReport(_difference(0.017, 0.0092)).passed
+
+
+def test_float64_disparity_of_a_copy(small_model_and_pair):
+    model, (left, right) = small_model_and_pair
+    exact = float64_disparity(model, left, right)
+    assert exact.dtype == torch.float64 and next(model.parameters()).dtype == torch.float32
+    with torch.inference_mode():
+        assert Difference.between(model(left, right)[0], exact).within_tolerance
+
+
+def test_float64_disparity_is_none_without_float64_kernels(small_model_and_pair):
+    class NoFloat64(torch.nn.Module):
+        def forward(self, left, right):
+            if left.dtype == torch.float64:
+                raise RuntimeError("\"slow_conv2d_cpu\" not implemented for 'Double'")
+            return (left.mean(1),)
+
+    _, (left, right) = small_model_and_pair
+    assert float64_disparity(NoFloat64(), left, right) is None
 
 
 def _perturbed_copy(graph, target):

@@ -13,13 +13,17 @@ does not (``modules.chunking``).
 (the demo's Motorcycle pair, resized to the export size). Exact agreement is not expected: the Fast
 models' F2I top-k keeps 24 of 48 candidates, and near-ties between candidates flip under any other
 summation order. The check fails only where a user of the graph would notice: a mean |difference|
-above 0.01 px, or more than 0.5 % of the pixels off by more than 0.5 px. Trained weights pass it with
-room to spare; random weights with a nearly flat attention (the reference fixtures') may not, as their
-output moves that much when the input moves by 1e-6 (docs/benchmarks.md).
+above 0.01 px, or more than 0.5 % of the pixels off by more than 0.5 px, unless that much is rounding:
+where the graph is beyond the tolerance, the model is also run in float64, and the check passes if the
+graph is no farther from that exact result than PyTorch's float32 result is, give or take the same
+tolerance. Trained weights pass the first rule with room to spare; random weights with a nearly flat
+attention (the reference fixtures') need the second, as their output moves by as much when the input
+moves by 1e-6 (docs/benchmarks.md).
 """
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import os
 import tempfile
@@ -41,7 +45,9 @@ __all__ = [
     "export_onnx",
     "onnx_session",
     "run_onnx",
+    "Difference",
     "ParityReport",
+    "float64_disparity",
     "onnx_parity",
     "probe_torch_export",
 ]
@@ -170,35 +176,89 @@ def run_onnx(session, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Te
 
 
 @dataclass(frozen=True)
-class ParityReport:
-    """How far an exported graph's disparities are from PyTorch's, over all pixels of a pair."""
+class Difference:
+    """How far one disparity map is from another, over all pixels."""
 
     within: float  # fraction within PARITY_TOLERANCE_PX
-    mean_diff: float  # px
-    max_diff: float  # px
+    mean: float  # px
+    max: float  # px
     off: float  # fraction off by more than OFF_PX
+
+    @classmethod
+    def between(cls, a: torch.Tensor, b: torch.Tensor) -> Difference:
+        """The pixel-wise difference of two disparity maps of the same shape, summarised."""
+        diff = (a.double() - b.double()).abs()
+        return cls(within=(diff <= PARITY_TOLERANCE_PX).double().mean().item(), mean=diff.mean().item(),
+                   max=diff.max().item(), off=(diff > OFF_PX).double().mean().item())
+
+    @property
+    def within_tolerance(self) -> bool:
+        """Within what matters to a user: mean |diff| <= 0.01 px and <= 0.5 % of pixels off by > 0.5 px."""
+        return self.mean <= MAX_MEAN_DIFF_PX and self.off <= MAX_OFF_FRACTION
+
+    def __str__(self) -> str:
+        return (f"{self.within:.2%} of pixels within {PARITY_TOLERANCE_PX:g} px, mean |diff| {self.mean:.2g} px, "
+                f"max {self.max:.2g} px, {self.off:.2%} off by > {OFF_PX:g} px")
+
+
+@dataclass(frozen=True)
+class ParityReport:
+    """An exported graph's disparities against PyTorch's on one pair. Where they differ beyond the
+    tolerance, the graph and PyTorch (float32) are each compared with PyTorch computed in float64."""
+
+    to_pytorch: Difference
+    graph_to_float64: Difference | None = None
+    pytorch_to_float64: Difference | None = None
+
+    @property
+    def as_exact_as_pytorch(self) -> bool:
+        """The graph is no farther from the float64 result than PyTorch's own float32 result is, give or
+        take the tolerance: the difference is rounding in an ill-conditioned model, not a fault."""
+        graph, pytorch = self.graph_to_float64, self.pytorch_to_float64
+        if graph is None or pytorch is None:
+            return False
+        return graph.mean <= pytorch.mean + MAX_MEAN_DIFF_PX and graph.off <= pytorch.off + MAX_OFF_FRACTION
 
     @property
     def passed(self) -> bool:
-        """Within what matters to a user: mean |diff| <= 0.01 px and <= 0.5 % of pixels off by > 0.5 px."""
-        return self.mean_diff <= MAX_MEAN_DIFF_PX and self.off <= MAX_OFF_FRACTION
+        return self.to_pytorch.within_tolerance or self.as_exact_as_pytorch
 
     def __str__(self) -> str:
         verdict = "ok" if self.passed else "FAILED"
-        return (f"{self.within:.2%} of pixels within {PARITY_TOLERANCE_PX:g} px of PyTorch, mean |diff| "
-                f"{self.mean_diff:.2g} px, max {self.max_diff:.2g} px, {self.off:.2%} off by > {OFF_PX:g} px "
-                f"({verdict}: fails beyond a mean of {MAX_MEAN_DIFF_PX:g} px or {MAX_OFF_FRACTION:.1%} "
-                f"of pixels off by > {OFF_PX:g} px)")
+        text = f"against PyTorch {self.to_pytorch}"
+        if self.graph_to_float64 is not None:
+            text += (f"; against PyTorch in float64: the graph {self.graph_to_float64}, PyTorch's float32 "
+                     f"{self.pytorch_to_float64}")
+        rule = (f"fails beyond a mean of {MAX_MEAN_DIFF_PX:g} px or {MAX_OFF_FRACTION:.1%} of pixels off by "
+                f"> {OFF_PX:g} px, unless the graph is that close to being as near the float64 result as "
+                f"PyTorch's float32")
+        if self.as_exact_as_pytorch and not self.to_pytorch.within_tolerance:
+            rule += ("; it is: this model's output moves that much under rounding alone (untrained or "
+                     "random weights?)")
+        return f"{text} ({verdict}: {rule})"
+
+
+def float64_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor | None:
+    """The eval ``model``'s disparity computed in float64 (on a copy), or ``None`` where a layer has no
+    float64 kernel."""
+    try:
+        with torch.inference_mode():
+            return copy.deepcopy(model).eval().double()(left.double(), right.double())[0]
+    except (RuntimeError, NotImplementedError):
+        return None
 
 
 def onnx_parity(model: nn.Module, session, left: torch.Tensor, right: torch.Tensor) -> ParityReport:
-    """Compare the graph's disparities with the eager eval ``model``'s on one input pair."""
+    """Compare the graph's disparities with the eager eval ``model``'s on one input pair (and, where they
+    differ beyond the tolerance, both with the model's float64 result)."""
     with torch.inference_mode():
         reference = model.eval()(left, right)[0]
     ours, _ = run_onnx(session, left, right)
-    diff = (ours - reference).abs()
-    return ParityReport(within=(diff <= PARITY_TOLERANCE_PX).float().mean().item(), mean_diff=diff.mean().item(),
-                        max_diff=diff.max().item(), off=(diff > OFF_PX).float().mean().item())
+    report = ParityReport(Difference.between(ours, reference))
+    exact = None if report.passed else float64_disparity(model, left, right)
+    if exact is None:
+        return report
+    return ParityReport(report.to_pytorch, Difference.between(ours, exact), Difference.between(reference, exact))
 
 
 def probe_torch_export(model: nn.Module, height: int, width: int) -> tuple[bool, str]:

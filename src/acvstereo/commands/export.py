@@ -15,7 +15,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "export size). It reports the fraction of pixels within 1e-3 px and the mean and max "
                     f"|difference|, and exits with status 1 if the mean exceeds {MAX_MEAN_DIFF_PX:g} px or more "
                     f"than {MAX_OFF_FRACTION:.1%} of the pixels are off by more than {OFF_PX:g} px (exact "
-                    "agreement is not expected: top-k near-ties flip under another summation order).",
+                    "agreement is not expected: top-k near-ties flip under another summation order), unless "
+                    "that is rounding: the graph is then compared with the model run in float64 and passes "
+                    "if it is no farther from it than PyTorch's float32 is, give or take the same tolerance.",
     )
     parser.add_argument("format", choices=("onnx",), help="export format")
     parser.add_argument("model", metavar="MODEL", nargs="?", default=DEFAULT_MODEL,
