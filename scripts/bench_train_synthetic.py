@@ -18,7 +18,7 @@ import torch
 
 from acvstereo.registry import create_model
 from acvstereo.train.config import load_config, validate_config
-from acvstereo.train.distributed import DistributedContext
+from acvstereo.distributed import DistributedContext
 from acvstereo.train.trainer import Trainer, run_training
 
 

@@ -21,15 +21,16 @@ from acvstereo.train.trainer import run_training
 GENERATORS = ("v1", "v2")
 
 
-def parse_args() -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=1000,
-                        help="optimiser steps per generator, a multiple of 5 (default 1000)")
-    parser.add_argument("--batch", type=int, default=4)
+def run_arguments(description: str, *, steps: int, batch: int, out: str) -> argparse.Namespace:
+    """The options of a from-scratch comparison run (what :func:`overrides` reads)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--steps", type=int, default=steps,
+                        help=f"optimiser steps per run, a multiple of 5 (default {steps})")
+    parser.add_argument("--batch", type=int, default=batch)
     parser.add_argument("--crop", type=int, nargs=2, default=(256, 384), metavar=("H", "W"))
     parser.add_argument("--device", default="auto")
     parser.add_argument("--real", default="../shared/data/real_train", help="the real_train folder")
-    parser.add_argument("--out", type=Path, default=Path("runs/compare_generators"))
+    parser.add_argument("--out", type=Path, default=Path(out))
     return parser.parse_args()
 
 
@@ -51,7 +52,7 @@ def overrides(args: argparse.Namespace, generator: str, motorcycle: Path) -> lis
 
 
 def main() -> None:
-    args = parse_args()
+    args = run_arguments(__doc__.splitlines()[0], steps=1000, batch=4, out="runs/compare_generators")
     motorcycle = save_motorcycle_folder(args.out / "motorcycle")
     rows = []
     for generator in GENERATORS:

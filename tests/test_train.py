@@ -46,15 +46,8 @@ from acvstereo.train.data import (
     build_transform,
     isolated_rng,
 )
-from acvstereo.train.distributed import (
-    DistributedContext,
-    ResumableDistributedSampler,
-    all_reduce_sum,
-    gather_objects,
-    init_distributed,
-    unwrap_model,
-    wrap_model,
-)
+from acvstereo.distributed import DistributedContext, all_reduce_sum, gather_objects, init_distributed
+from acvstereo.train.distributed import ResumableDistributedSampler, unwrap_model, wrap_model
 from acvstereo.train.losses import (
     ground_truth_like,
     masked_smooth_l1,

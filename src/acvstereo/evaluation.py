@@ -30,6 +30,7 @@ from tqdm import tqdm
 from . import metrics
 from .data.datasets import Middlebury2014, StereoDataset, create_dataset
 from .data.transforms import BottomRightCrop, Normalize, PadToMultiple, PadTopRight
+from .distributed import DistributedContext, barrier, gather_objects, shard, shard_size
 from .errors import InputError
 from .io import write_disparity
 
@@ -237,6 +238,7 @@ def evaluate(
     min_size: tuple[int, int] | None = None,
     progress: bool = True,
     dataset_kwargs: dict[str, Any] | None = None,
+    context: DistributedContext | None = None,
 ) -> EvaluationResult:
     """Evaluate ``model`` (any registered architecture) on ``benchmark`` (a :data:`PROTOCOLS` key).
 
@@ -244,7 +246,9 @@ def evaluate(
     :func:`prediction_path`; existing files are refused unless ``overwrite``); ``min_size``
     overrides the KITTI fixed padded size (e.g. ``(0, 0)`` for the next multiple only);
     ``dataset_kwargs`` go to the dataset (e.g. ``{"resolution": "Q"}`` for Middlebury's MiddEval3
-    quarter resolution; the summary records the resolution scored).
+    quarter resolution; the summary records the resolution scored). With a ``context`` of several
+    processes (``torchrun``), each scores every ``world_size``-th image and writes its predictions;
+    every process returns the whole result, equal to a single process's.
     """
     protocol = _protocol(benchmark)
     if min_size is not None:
@@ -257,6 +261,8 @@ def evaluate(
     if existing and not overwrite:
         raise InputError(f"{len(existing)} prediction file(s) already exist (e.g. {existing[0]}); "
                          "pass --overwrite to replace them")
+    context = context or DistributedContext()
+    barrier(context)  # every process has looked for existing files before any writes one
     multiple = int(getattr(model, "input_multiple", 32))
     meta = {"benchmark": protocol.name, "split": split or protocol.split,
             "model": getattr(model, "model_name", type(model).__name__), "max_disp": max_disp}
@@ -264,19 +270,32 @@ def evaluate(
         meta["resolution"] = dataset.resolution
     result = EvaluationResult(protocol, metrics.MetricAccumulator(), meta=meta)
     model.eval()
-    for position, index in enumerate(tqdm(indices, desc=f"evaluate {protocol.name}", disable=not progress)):
+
+    def score(position: int) -> tuple[int, metrics.ErrorTally | None]:
+        index = indices[position]
         left, right, gt, valid, restore = prepare_inputs(*dataset[index], protocol, multiple)
         pred = restore(predict_disparity(model, left, right)).numpy()
         if targets:
             targets[position].parent.mkdir(parents=True, exist_ok=True)
             write_disparity(targets[position], pred)
+        if not valid.any():
+            return position, None
+        truth = np.where(valid.numpy(), gt.numpy(), 0.0)
+        return position, image_tally(pred, truth, dataset.sample_info(index), protocol, max_disp)
+
+    mine = shard(range(len(indices)), context)
+    scored = [score(position) for position in tqdm(mine, total=shard_size(len(indices), context),
+                                                   desc=f"evaluate {protocol.name}",
+                                                   disable=not (progress and context.is_main))]
+    # Every process scores its share; all tallies are then added up in the single-process order,
+    # so that the aggregates are the same numbers, not merely close ones.
+    every = sorted((item for part in gather_objects(scored, context) for item in part), key=lambda item: item[0])
+    for position, tally in every:
         row: dict[str, Any] = {"name": names[position]}
-        if valid.any():
-            truth = np.where(valid.numpy(), gt.numpy(), 0.0)
-            tally = image_tally(pred, truth, dataset.sample_info(index), protocol, max_disp)
+        if tally is None:
+            row.update(counted=False, valid_fraction=0.0)
+        else:
             row.update(counted=result.accumulator.is_counted(tally), valid_fraction=tally.valid_fraction,
                        **result.accumulator.add(tally, names[position]))
-        else:
-            row.update(counted=False, valid_fraction=0.0)
         result.rows.append(row)
     return result

@@ -19,7 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "evaluate", help="evaluate a model on a benchmark (Scene Flow, KITTI, Middlebury, ETH3D, folder)",
         description="Evaluate a model with the benchmark's input convention and metrics. Prints the "
                     "paper's columns (per-image mean as the reference, and pixel-weighted). Existing "
-                    "output files are kept unless --overwrite.",
+                    "output files are kept unless --overwrite. Under `torchrun --nproc_per_node N -m "
+                    "acvstereo evaluate ...` each process scores every N-th image and rank 0 reports the "
+                    "single-process numbers.",
     )
     parser.add_argument("--dataset", required=True, choices=sorted(PROTOCOLS), help="benchmark")
     parser.add_argument("--root", required=True, help="dataset root (folder: a folder or a list file)")
@@ -55,6 +57,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..distributed import init_inference, shutdown_distributed
+
     _check_outputs(args)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -65,11 +69,20 @@ def run(args: argparse.Namespace) -> int:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"--device {args.device} asked for, but CUDA is not available")
     checkpoint = resolve_checkpoint(args.model, args.checkpoint)
-    model = create_model(args.model, max_disp=args.max_disp, checkpoint=checkpoint).to(device)
-    options = {"resolution": args.resolution} if args.resolution else {}
-    result = evaluate(model, args.dataset, args.root, args.split, max_disp=args.max_disp, limit=args.limit,
-                      save_dir=args.save_dir, overwrite=args.overwrite, dataset_kwargs=options)
+    context, device_name = init_inference(args.device)
+    try:
+        model = create_model(args.model, max_disp=args.max_disp, checkpoint=checkpoint).to(device_name)
+        options = {"resolution": args.resolution} if args.resolution else {}
+        result = evaluate(model, args.dataset, args.root, args.split, max_disp=args.max_disp, limit=args.limit,
+                          save_dir=args.save_dir, overwrite=args.overwrite, dataset_kwargs=options,
+                          context=context)
+    finally:
+        shutdown_distributed()
+    if not context.is_main:
+        return 0
     result.meta["checkpoint"] = str(checkpoint)
+    if context.distributed:
+        result.meta["processes"] = context.world_size
     print(result.table())
     if args.csv:
         result.write_csv(args.csv)

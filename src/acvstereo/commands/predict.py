@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import AcvStereoError, InputError
 from ..predict import BACKENDS, DEFAULT_MODEL
 from ..pairs import StereoPair, VideoPairs, pairs_from_globs, pairs_from_list, pairs_from_paths, pairs_from_side_by_side
 
@@ -23,7 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "predict", help="predict disparity for stereo pairs",
         description="Predict disparity for a stereo pair or a batch. Without an output flag, "
-                    "--pfm and --color are written. Existing files are kept unless --overwrite.",
+                    "--pfm and --color are written. Existing files are kept unless --overwrite. A pair that "
+                    "cannot be read or matched is reported and the others are written (exit status 2). Under "
+                    "`torchrun --nproc_per_node N -m acvstereo predict ...` each process takes every N-th pair.",
     )
     parser.add_argument("inputs", nargs="*", metavar="LEFT RIGHT",
                         help="two image files, or two folders whose images are paired by name")
@@ -205,9 +208,50 @@ def _points(prediction, camera: Camera) -> np.ndarray:
     return prediction.point_cloud(K, camera.baseline, colors=True, doffs=camera.doffs)
 
 
-def run(args: argparse.Namespace) -> int:
+@dataclass(frozen=True)
+class PairFailure:
+    """A pair that could not be predicted: its output name, its files and why."""
+
+    name: str
+    files: str
+    message: str
+
+
+def _files(pair: StereoPair) -> str:
+    sides = [side for side in (pair.left, pair.right) if not isinstance(side, np.ndarray)]
+    return ", ".join(map(str, sides)) or "decoded frames"
+
+
+def _predict_pairs(matcher, pairs: Iterable[StereoPair], write: Callable, *, scale: float, total: int,
+                   progress: bool) -> tuple[int, list[PairFailure]]:
+    """Predict and write every pair; one that cannot be read or matched is recorded, not fatal."""
     from tqdm import tqdm
 
+    written, failures = 0, []
+    for pair in tqdm(pairs, total=total, desc="predict", unit="pair", disable=None if progress else True):
+        try:
+            prediction = matcher.predict(pair.left, pair.right, scale=scale)
+        except (AcvStereoError, OSError) as exc:
+            failures.append(PairFailure(pair.name, _files(pair), " ".join(str(exc).split())))
+            continue
+        write(prediction, pair.name)
+        written += 1
+    return written, failures
+
+
+def _report(written: list[int], failures: list[PairFailure], folder: Path, suffixes: list[str]) -> int:
+    """Rank 0's summary of every process's work; exit status 2 if any pair failed."""
+    if sum(written):
+        by_rank = f" by {len(written)} processes ({', '.join(map(str, written))})" if len(written) > 1 else ""
+        failed = f"; {len(failures)} failed" if failures else ""
+        print(f"wrote {sum(written)} pair(s) to {folder}{by_rank} ({', '.join('NAME' + s for s in suffixes)}){failed}")
+    for failure in failures:
+        print(f"acvstereo predict: error: {failure.name} ({failure.files}): {failure.message}", file=sys.stderr)
+    return 2 if failures else 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..distributed import gather_objects, init_inference, shard, shard_size, shutdown_distributed
     from ..predict import StereoMatcher
 
     _check_backend(args)
@@ -219,12 +263,18 @@ def run(args: argparse.Namespace) -> int:
     folder = _prepare_output_dir(args.output)
     if not args.overwrite:
         _refuse_existing(folder / f"{name}{suffix}" for name in _pair_names(pairs) for suffix in suffixes)
-    matcher = StereoMatcher(args.model, checkpoint=args.checkpoint, device=args.device, max_disp=max_disp,
-                            precision=args.precision, backend=args.backend, onnx_path=args.onnx)
-    count = 0
-    for pair in tqdm(pairs, total=len(pairs), desc="predict", unit="pair", disable=None):
-        prediction = matcher.predict(pair.left, pair.right, scale=scale)
-        _write_outputs(prediction, folder / pair.name, suffixes, camera)
-        count += 1
-    print(f"wrote {count} pair(s) to {folder} ({', '.join('NAME' + s for s in suffixes)})")
-    return 0
+    context, device = init_inference(args.device)
+    try:
+        matcher = StereoMatcher(args.model, checkpoint=args.checkpoint, device=device, max_disp=max_disp,
+                                precision=args.precision, backend=args.backend, onnx_path=args.onnx)
+        written, failures = _predict_pairs(
+            matcher, shard(pairs, context), lambda prediction, name: _write_outputs(
+                prediction, folder / name, suffixes, camera),
+            scale=scale, total=shard_size(len(pairs), context), progress=context.is_main)
+        every_written = gather_objects(written, context)
+        every_failure = [failure for part in gather_objects(failures, context) for failure in part]
+    finally:
+        shutdown_distributed()
+    if not context.is_main:
+        return 2 if every_failure else 0
+    return _report(every_written, every_failure, folder, suffixes)

@@ -13,8 +13,8 @@ from typing import Any
 import torch
 from torch.utils.data import Dataset
 
+from ..distributed import DistributedContext
 from .config import config_from_dict, validate_config
-from .distributed import DistributedContext
 from .trainer import Trainer
 
 __all__ = ["TRAIN_PRECISIONS", "benchmark_train_step"]

@@ -32,17 +32,15 @@ from ..precision import cpu_supports_bf16, prepare_model
 from ..registry import create_model
 from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label, validate_config
 from .data import SeededSamples, as_sample, build_dataset, build_training_set, worker_error_message
-from .distributed import (
+from ..distributed import (
     DistributedContext,
-    ResumableDistributedSampler,
     all_reduce_sum,
     barrier,
     gather_objects,
     init_distributed,
     shutdown_distributed,
-    unwrap_model,
-    wrap_model,
 )
+from .distributed import ResumableDistributedSampler, unwrap_model, wrap_model
 from .losses import default_loss_weights, multi_output_loss
 from .observe import RunLog, disparity_panels, format_epoch_summary
 
