@@ -3,8 +3,11 @@
 # which came from the synthetic pre-training (attention-only stage, then complete; model card).
 # Real data: ../shared/data/real_train (33 Middlebury / ETH3D pairs, licences in the model card) minus
 # the fixed validation scenes below; the demo's Motorcycle pair is monitored (val_data) and never
-# trained on. The synthetic share is still the first-generation generator (generator: v1) that the
-# run started with; v2 replaces it once scripts/compare_synthetic_generators.py has shown it better.
+# trained on. The synthetic share was the first-generation generator (generator: v1) for the first
+# 1,800 fine-tuning steps; it is the second generation (v2) since scripts/compare_synthetic_generators.py
+# showed v2 far better (from scratch, 1000 steps: real val EPE 4.64 vs 8.29, Motorcycle 3.03 vs 6.27),
+# and its share went from 25 % to 35 % then, against over-fitting the 27 real training scenes. The
+# synthetic validation set stays v1, for one curve.
 # amp: auto = bf16 autocast + channels-last where bf16 is native (AMX / CUDA), else fp32.
 # Reproduce / continue:  scripts/train_bundled_weights.sh   (resumable: --resume auto)
 model: fast_acvnet
@@ -19,7 +22,7 @@ init_checkpoint: bundled
 train_data:
   - name: folder
     root: ../shared/data/real_train
-    weight: 0.75
+    weight: 0.65
     scale: [0.8, 1.25]
     crop: [256, 384]
     pad_if_smaller: true
@@ -29,11 +32,10 @@ train_data:
       exclude: &real_val [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom,
                           mb2014Q_Recycle]
   - name: synthetic
-    weight: 0.25
+    weight: 0.35
     crop: [256, 384]
     camera_jitter: 0.5
-    options: {n: 100000, size: [288, 416], max_disp: 128, seed: 0, generator: v1, photometric: false, n_objects: [6, 16],
-              n_thin: [1, 4], low_texture_p: 0.1}
+    options: {n: 100000, size: [288, 416], max_disp: 128, seed: 0, generator: v2}
 val_data:
   - name: folder
     label: real
