@@ -37,6 +37,13 @@ WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "src" / "acvstereo" / "weigh
 # Gaps longer than this between logged steps are pauses between working periods, not training.
 PAUSE_S = 600
 CURVE_COLUMNS = (("val", "real val"), ("val_motorcycle", "Motorcycle"), ("val_synthetic", "synthetic val"))
+# The recipe's data mix over the fine-tuning run (step of the run it took effect, what), for the card:
+# the run folder's config only holds the latest.
+MIX_HISTORY = (
+    (0, "75 % real, 25 % synthetic from the first-generation generator (v1, photometric off, 6-16 objects)"),
+    (1800, "65 % real, 35 % synthetic from the second-generation generator (v2, defaults), which "
+           "`scripts/compare_synthetic_generators.py` showed far better (docs/synthetic.md)"),
+)
 
 
 def parse_args() -> argparse.Namespace:
@@ -207,7 +214,9 @@ def main() -> None:
         model=model_name, steps=steps, total=steps + offset, offset=offset, source=source.name,
         hours=training_hours(records), hardware=f"{cpu_name()} {args.hardware}".strip(),
         precision={"none": "fp32", "auto": "bf16 autocast + channels-last (native bf16)"}.get(amp, f"{amp} autocast"),
-        batch=config["batch_size"], curve=curve_table(points, offset), demo=format_table(demo),
+        batch=config["batch_size"], mix="\n".join(f"   - from step {step:,}: {text}" for step, text in MIX_HISTORY
+                                                   if step <= steps),
+        curve=curve_table(points, offset), demo=format_table(demo),
         real=real_table(rows, means), val_scenes=", ".join(r["scene"] for r in rows),
         size_mb=target.stat().st_size / 1e6, config=yaml.safe_dump(config, sort_keys=False).strip(),
     )
@@ -229,8 +238,9 @@ predict` and `acvstereo demo` when no checkpoint is given. Written by
    complete, from a random backbone (no ImageNet weights offline).
 2. **Real + synthetic fine-tuning** ({steps} steps, this run, warm-started from those weights with a
    fresh optimiser; shipped config `bundled_fast_acvnet`, below): batch {batch}, random crops with
-   scale jitter, vertical flips and mild camera colour jitter; 75 % of samples from
-   `../shared/data/real_train/` minus the validation scenes, 25 % synthetic.
+   scale jitter, vertical flips and mild camera colour jitter; samples from
+   `../shared/data/real_train/` minus the validation scenes, mixed with synthetic ones:
+{mix}
 
 - **Total:** {total} optimiser steps; exported from `{source}` (best EPE on the real validation scenes).
 - **Wall time of the fine-tuning:** {hours:.2f} h on {hardware}, {precision}.
