@@ -75,10 +75,9 @@ def init_inference(device: str) -> tuple[DistributedContext, str]:
     the processes talk over gloo unless they run on CUDA."""
     if int(os.environ.get("WORLD_SIZE", "1")) == 1:
         return DistributedContext(), device
-    if device == "cuda" and not torch.cuda.is_available():
-        return init_distributed("cpu"), device  # the predictor reports the missing CUDA
-    context = init_distributed("cuda" if device == "cuda" else "cpu")
-    return context, str(context.device) if device == "cuda" else device
+    # Without CUDA, "cuda" is left for the predictor to refuse with its own message.
+    context = init_distributed("cuda" if device == "cuda" and torch.cuda.is_available() else "cpu")
+    return context, str(context.device) if context.device.type == "cuda" else device
 
 
 def shutdown_distributed() -> None:
