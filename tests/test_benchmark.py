@@ -12,7 +12,7 @@ import torch
 from acvstereo import precision as precision_module
 from acvstereo.benchmark import _torch_paths, format_table, matmul_ceiling, time_forward, write_json
 from acvstereo.cli import main
-from acvstereo.profiling import STAGE_NAMES
+from acvstereo.modules.stages import STAGES
 
 
 def test_benchmark_command_writes_the_report(tmp_path, capsys):
@@ -30,7 +30,7 @@ def test_benchmark_command_writes_the_report(tmp_path, capsys):
         assert "error" not in entry, entry
         assert len(entry["times_s"]) == 1 and entry["median_s"] > 0 and entry["flops"] > 0
         assert entry["peak_rss_mb"] >= entry["baseline_rss_mb"] > 0
-        assert set(entry["stages_ms"]) == set(STAGE_NAMES)
+        assert set(entry["stages_ms"]) == {*STAGES, "other"}
         assert {"gflops_per_s", "speedup_vs_exact", "memory_vs_exact", "precision_run"} <= set(entry)
     assert report["results"][0]["speedup_vs_exact"] == 1.0
     assert "| fast_acvnet_plus | torch fp32 |" in capsys.readouterr().out

@@ -12,17 +12,19 @@ from acvstereo.modules.feature_resnet import FeatureResNet
 from acvstereo.modules.guided_hourglass import GuidedHourglass
 from acvstereo.modules.hourglass import Hourglass
 from acvstereo.modules.psm_hourglass import PSMHourglass
+from acvstereo.modules import stages
 from acvstereo.modules.spp import SpatialPyramidPooling
 from acvstereo.modules.volumes import concat_volume
 from acvstereo.models.gwcnet import deep_supervision_weights
 from acvstereo.profiling import (
-    _attribute,
+    PAPER_STAGES,
+    STAGE_NAMES,
     count_flops,
     count_parameters,
+    fine_stage_breakdown,
     parse_size,
     profile_model,
     stage_breakdown,
-    stage_modules,
 )
 from acvstereo.registry import create_model
 
@@ -197,28 +199,51 @@ def test_parse_size():
             parse_size(bad)
 
 
-def test_attribution_rule():
-    totals = dict.fromkeys(("feature_extraction", "cost_volume", "aggregation", "prediction"), 0.0)
-    marks = [(0.001, "feature_extraction"), (0.003, None), (0.004, "aggregation"), (0.006, None)]
-    _attribute(marks, 0.0, 0.010, totals)
-    assert totals == pytest.approx({"feature_extraction": 3.0, "cost_volume": 0.0, "aggregation": 7.0,
-                                    "prediction": 0.0})
+def test_stage_clock_charges_the_innermost_stage(monkeypatch):
+    ticks = iter([0.0, 0.001, 0.003, 0.004, 0.006, 0.010])  # enter, open, open inner, close, close, exit
+    monkeypatch.setattr(stages.StageClock, "_now", lambda self: next(ticks))
+    with stages.StageClock() as clock:
+        with stages.stage("aggregation"):
+            with stages.stage("volumes"):
+                pass
+    assert clock.ms == pytest.approx({"features": 0.0, "volumes": 1.0, "attention": 0.0, "aggregation": 4.0,
+                                      "regression": 0.0, "upsampling": 0.0, "other": 5.0})
 
 
-def test_stage_modules_of_released_and_plugin_models():
-    acvnet = stage_modules(create_model("acvnet_small"))
-    assert acvnet["feature_extraction"][0] is not None and len(acvnet["prediction"]) == 3
-    plugin = create_model("gwcnet")
-    assert stage_modules(plugin)["aggregation"] == [plugin.aggregation]
-    with pytest.raises(ValueError, match="stages"):
-        stage_modules(torch.nn.Linear(2, 2))
+def test_stage_marks_outside_a_clock_and_their_errors():
+    with stages.stage("features"):  # no clock: nothing to charge
+        pass
+    assert stages.in_stage("features")(lambda x: 2 * x)(3) == 6
+    with pytest.raises(ValueError, match="unknown stage 'voxels'"):
+        with stages.StageClock(), stages.stage("voxels"):
+            pass
+    with pytest.raises(RuntimeError, match="already running"):
+        with stages.StageClock(), stages.StageClock():
+            pass
+    class Unmarked(torch.nn.Module):
+        def forward(self, left, right):
+            return [left - right]
+
+    with pytest.raises(ValueError, match="Unmarked marks no stages"):
+        fine_stage_breakdown(Unmarked(), *_pair(4, 4), repeats=1)
+
+
+@pytest.mark.parametrize("name, unmarked", [
+    ("acvnet_small", {"upsampling"}),        # its up-sampling is fused with the regression
+    ("fast_acvnet", set()), ("fast_acvnet_plus", set()),
+    ("gwc_acv_0", {"upsampling"}), ("psmnet", {"upsampling"}),  # (psmnet: an empty attention stage)
+])
+def test_every_model_marks_its_stages(name, unmarked):
+    fine, total = fine_stage_breakdown(create_model(name).eval(), *_pair(64, 96), repeats=1, warmup=0)
+    assert {stage for stage, ms in fine.items() if ms == 0} == unmarked
+    assert fine["other"] < 0.05 * total
 
 
 def test_stage_breakdown_covers_the_forward():
     model = create_model("gwc_acv_0", max_disp=64).eval()
-    stages, total = stage_breakdown(model, *_pair(16, 32), repeats=1)
-    assert all(ms > 0 for ms in stages.values())
-    assert sum(stages.values()) == pytest.approx(total, rel=1e-6)
+    coarse, total = stage_breakdown(model, *_pair(16, 32), repeats=1)
+    assert tuple(coarse) == STAGE_NAMES == tuple(PAPER_STAGES) and all(ms > 0 for ms in coarse.values())
+    assert sum(coarse.values()) == pytest.approx(total, rel=1e-6)
 
 
 def test_profile_model_without_timing():

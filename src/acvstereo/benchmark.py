@@ -2,7 +2,7 @@
 
 Per configuration: one warm-up, ``repeats`` timed eval forwards (median and spread), the process's
 peak RSS (``ru_maxrss`` of a subprocess that only builds the model and runs it), a per-stage
-breakdown (``profiling.stage_breakdown``: forward hooks on the model's top-level submodules), and
+breakdown (``profiling.fine_stage_breakdown``: the stages the models mark, ``modules.stages``), and
 the achieved GFLOP/s (FLOPs from ``FlopCounterMode``) next to a matmul ceiling measured in the same
 run. Every path is reported as a ratio to the exact fp32 PyTorch path of the same run. The ONNX
 graph is exported in its own subprocess first, so the exporter's memory is not counted.
@@ -87,14 +87,14 @@ def measure(config: dict[str, Any]) -> dict[str, Any]:
         result.update(time_forward(lambda: run_onnx(session, left, right), config["repeats"]))
     else:
         from .precision import autocast
-        from .profiling import stage_breakdown
+        from .profiling import fine_stage_breakdown
 
         run, model, (left, right), precision = _torch_runner(config)
         result["baseline_rss_mb"] = _peak_rss_mb()
         result.update(time_forward(run, config["repeats"]))
         result["precision_run"] = precision
         with autocast(precision):
-            stages, _ = stage_breakdown(model, left, right, repeats=1, warmup=0)
+            stages, _ = fine_stage_breakdown(model, left, right, repeats=1, warmup=0)
         result["stages_ms"] = stages
     result["peak_rss_mb"] = _peak_rss_mb()
     # What inference itself adds to the process (the imported libraries and weights are the baseline).
@@ -207,7 +207,7 @@ def format_table(report: dict[str, Any]) -> str:
         f"{report['repeats']}; matmul ceiling fp32 {ceiling['fp32']:.0f} / bf16 {ceiling['bf16']:.0f} GFLOP/s"
         f"{'; torch huge pages on' if report.get('torch_hugepages') else ''}",
         "",
-        "| model | path | median s | spread | peak RSS MB (inference) | GFLOP/s | speed-up | memory | stages ms (feat/cost/agg/pred) |",
+        "| model | path | median s | spread | peak RSS MB (inference) | GFLOP/s | speed-up | memory | stages ms (feat/vol/att/agg/reg/up/other) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for entry in report["results"]:

@@ -10,46 +10,35 @@ no compute), in eval mode. Two conventions:
   convolutions counted per *output* element (as ``thop`` does). With it, GwcNet at 960x512 counts
   974 G (paper 976.4 G) and PSMNet 960 G (paper 961.9 G).
 
-Stages come from a model's ``stage_modules()`` (``CostVolumeNet``) or, for ACVNet and the
-Fast-ACVNet family, from the submodule names listed here. Time spent inside a stage's modules is
-that stage's; time between modules (functional code such as correlation volumes) goes to the next
-stage that starts, and time after the last module to the last stage (the released models' soft-argmin
-and up-sampling are functional code after their cost heads).
+Stages are the ones the models mark (``modules.stages``: features, volumes, attention, aggregation,
+regression, up-sampling); the paper's four group them (:data:`PAPER_STAGES`): cost volume
+construction is the volumes and the attention that filters them, disparity prediction the regression
+and up-sampling. The little untagged glue (input checks) counts as feature extraction.
 """
 from __future__ import annotations
 
-import fnmatch
-import time
 from dataclasses import asdict, dataclass, field
 
 import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from .modules.stages import OTHER, StageClock
 from .registry import create_model
 
 __all__ = [
-    "STAGE_NAMES", "ModelProfile", "count_parameters", "count_flops", "stage_modules",
+    "STAGE_NAMES", "PAPER_STAGES", "ModelProfile", "count_parameters", "count_flops", "fine_stage_breakdown",
     "stage_breakdown", "peak_memory", "profile_model", "parse_size",
 ]
 
 STAGE_NAMES = ("feature_extraction", "cost_volume", "aggregation", "prediction")
 
-# Top-level submodule name patterns of each stage, for models without ``stage_modules()``.
-_RELEASED_STAGES: dict[str, dict[str, tuple[str, ...]]] = {
-    "ACVNet": {
-        "feature_extraction": ("feature_extraction", "concatconv"),
-        "cost_volume": ("patch", "patch_l*", "dres1_att*", "dres2_att*", "classif_att*"),
-        "aggregation": ("dres0", "dres1", "dres2", "dres3"),
-        "prediction": ("classif0", "classif1", "classif2"),
-    },
-    "_FastACVFamily": {
-        "feature_extraction": ("feature", "feature_up", "stem_2", "stem_4", "stem_8"),
-        "cost_volume": ("patch", "corr_feature_att_8", "hourglass_att", "propagation", "sampler",
-                        "conv", "desc", "corr_stem", "corr_feature_att_4", "concat_feature"),
-        "aggregation": ("concat_stem", "concat_feature_att_4", "hourglass"),
-        "prediction": ("spx_4", "spx_2", "spx"),
-    },
+# The paper's runtime-table stages as groups of the stages the models mark.
+PAPER_STAGES: dict[str, tuple[str, ...]] = {
+    "feature_extraction": ("features", OTHER),
+    "cost_volume": ("volumes", "attention"),
+    "aggregation": ("aggregation",),
+    "prediction": ("regression", "upsampling"),
 }
 
 
@@ -112,83 +101,31 @@ def count_flops(name: str, height: int, width: int, *, convention: str = "torch"
     return total // 2 if convention == "paper" else total
 
 
-def stage_modules(model: nn.Module) -> dict[str, list[nn.Module]]:
-    """The modules of each stage of :data:`STAGE_NAMES`; ``ValueError`` for a model without stages."""
-    if hasattr(model, "stage_modules"):
-        return {stage: [module] for stage, module in model.stage_modules().items()}
-    for cls in type(model).__mro__:
-        patterns = _RELEASED_STAGES.get(cls.__name__)
-        if patterns is not None:
-            return {
-                stage: [child for child_name, child in model.named_children()
-                        if any(fnmatch.fnmatchcase(child_name, pattern) for pattern in names)]
-                for stage, names in patterns.items()
-            }
-    raise ValueError(f"{type(model).__name__} does not expose its stages (no stage_modules())")
-
-
-def _synchronize(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
+def fine_stage_breakdown(
+    model: nn.Module, left: torch.Tensor, right: torch.Tensor, *, repeats: int = 3, warmup: int = 1
+) -> tuple[dict[str, float], float]:
+    """Mean milliseconds of ``model(left, right)`` under ``no_grad`` in each stage the model marks
+    (``modules.stages.STAGES`` and ``other``), and in all; ``ValueError`` for a model that marks none."""
+    totals: dict[str, float] = {}
+    total_ms = 0.0
+    with torch.no_grad():
+        for run in range(warmup + repeats):
+            with StageClock(left.device) as clock:
+                model(left, right)
+            if run >= warmup:
+                totals = {stage: totals.get(stage, 0.0) + ms for stage, ms in clock.ms.items()}
+                total_ms += sum(clock.ms.values())
+    if repeats and totals[OTHER] == total_ms:
+        raise ValueError(f"{type(model).__name__} marks no stages (acvstereo.modules.stages)")
+    return {stage: ms / repeats for stage, ms in totals.items()}, total_ms / repeats
 
 
 def stage_breakdown(
     model: nn.Module, left: torch.Tensor, right: torch.Tensor, *, repeats: int = 3, warmup: int = 1
 ) -> tuple[dict[str, float], float]:
-    """Mean per-stage and total milliseconds of ``model(left, right)`` under ``no_grad``."""
-    device = left.device
-    marks: list[tuple[float, str | None]] = []
-
-    def enter(stage: str):
-        def hook(*_):
-            _synchronize(device)
-            marks.append((time.perf_counter(), stage))
-        return hook
-
-    def leave(*_):
-        _synchronize(device)
-        marks.append((time.perf_counter(), None))
-
-    handles = []
-    for stage, modules in stage_modules(model).items():
-        for module in modules:
-            handles.append(module.register_forward_pre_hook(enter(stage)))
-            handles.append(module.register_forward_hook(leave))
-    totals = dict.fromkeys(STAGE_NAMES, 0.0)
-    total_ms = 0.0
-    try:
-        with torch.no_grad():
-            for run in range(warmup + repeats):
-                marks.clear()
-                _synchronize(device)
-                start = time.perf_counter()
-                model(left, right)
-                _synchronize(device)
-                end = time.perf_counter()
-                if run >= warmup:
-                    _attribute(marks, start, end, totals)
-                    total_ms += (end - start) * 1e3
-    finally:
-        for handle in handles:
-            handle.remove()
-    return {stage: ms / repeats for stage, ms in totals.items()}, total_ms / repeats
-
-
-def _attribute(marks: list[tuple[float, str | None]], start: float, end: float, totals: dict[str, float]) -> None:
-    """Add the milliseconds of one run to ``totals``: time inside a stage's module is that stage's,
-    a gap between modules goes to the next stage that starts (at the end: to the last stage)."""
-    previous, running, gap, last = start, None, 0.0, STAGE_NAMES[0]
-    for moment, stage in [*marks, (end, None)]:
-        span = (moment - previous) * 1e3
-        if running is None:
-            gap += span
-        else:
-            totals[running] += span
-        if stage is not None:
-            totals[stage] += gap
-            gap, last = 0.0, stage
-        running, previous = stage, moment
-    totals[last] += gap
+    """Mean milliseconds of ``model(left, right)`` in each of the paper's stages (:data:`STAGE_NAMES`)."""
+    fine, total_ms = fine_stage_breakdown(model, left, right, repeats=repeats, warmup=warmup)
+    return {stage: sum(fine[part] for part in parts) for stage, parts in PAPER_STAGES.items()}, total_ms
 
 
 def peak_memory(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> int | None:

@@ -27,6 +27,7 @@ from ..modules.regression import (
     predict_disparity,
     upsampled_regression,
 )
+from ..modules.stages import stage
 from ..modules.volumes import groupwise_correlation_volume
 from ._checks import check_stereo_pair
 from .registration import register_model
@@ -108,26 +109,31 @@ class ACVNet(nn.Module):
     def _features_and_attention(
         self, left: torch.Tensor, right: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        features_left = self.feature_extraction(left)
-        features_right = self.feature_extraction(right)
-        correlation = groupwise_correlation_volume(features_left, features_right, self.max_disp // 4, NUM_GROUPS)
-        patch_volume = multi_level_patch_volume(correlation, self.patch, self.patch_levels)
-        logits = attention_logits(
-            patch_volume, self._attention_part("dres1"), self._attention_part("dres2"),
-            self._attention_part("classif"),
-        )
+        with stage("features"):
+            features_left = self.feature_extraction(left)
+            features_right = self.feature_extraction(right)
+        with stage("volumes"):
+            correlation = groupwise_correlation_volume(features_left, features_right, self.max_disp // 4, NUM_GROUPS)
+        with stage("attention"):
+            patch_volume = multi_level_patch_volume(correlation, self.patch, self.patch_levels)
+            logits = attention_logits(
+                patch_volume, self._attention_part("dres1"), self._attention_part("dres2"),
+                self._attention_part("classif"),
+            )
         return features_left, features_right, logits
 
     def _aggregate(
         self, features_left: torch.Tensor, features_right: torch.Tensor, logits: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        volume = attention_concat_volume(
-            logits, self.concatconv(features_left), self.concatconv(features_right), self.max_disp // 4
-        )
-        cost0 = self.dres0(volume)
-        cost0 = self.dres1(cost0) + cost0
-        out1 = self.dres2(cost0)
-        out2 = self.dres3(out1)
+        with stage("volumes"):
+            volume = attention_concat_volume(
+                logits, self.concatconv(features_left), self.concatconv(features_right), self.max_disp // 4
+            )
+        with stage("aggregation"):
+            cost0 = self.dres0(volume)
+            cost0 = self.dres1(cost0) + cost0
+            out1 = self.dres2(cost0)
+            out2 = self.dres3(out1)
         return cost0, out1, out2
 
     def forward(
@@ -153,9 +159,12 @@ class ACVNet(nn.Module):
         if self.attention_only:
             cost = logits
         else:
-            cost = self.classif2(self._aggregate(features_left, features_right, logits)[2])
+            aggregated = self._aggregate(features_left, features_right, logits)[2]
+            with stage("aggregation"):
+                cost = self.classif2(aggregated)
         radius = CONFIDENCE_RADIUS if return_confidence else None
-        disparity, confidence = upsampled_regression(cost, self.max_disp, size, radius)
+        with stage("regression"):  # fused with the trilinear up-sampling, in row chunks
+            disparity, confidence = upsampled_regression(cost, self.max_disp, size, radius)
         return [disparity, confidence] if return_confidence else [disparity]
 
     def _train_outputs(
@@ -163,12 +172,15 @@ class ACVNet(nn.Module):
         size: tuple[int, int],
     ) -> list[torch.Tensor]:
         if self.attention_only:
-            return [predict_disparity(logits, self.max_disp, size)]
+            with stage("regression"):
+                return [predict_disparity(logits, self.max_disp, size)]
         cost0, out1, out2 = self._aggregate(features_left, features_right, logits)
-        heads = [(self.classif0, cost0), (self.classif1, out1), (self.classif2, out2)]
-        outputs = [predict_disparity(head(volume), self.max_disp, size) for head, volume in heads]
-        if not self.freeze_attention:
-            outputs.insert(0, predict_disparity(logits, self.max_disp, size))
+        with stage("aggregation"):
+            costs = [self.classif0(cost0), self.classif1(out1), self.classif2(out2)]
+        with stage("regression"):
+            outputs = [predict_disparity(cost, self.max_disp, size) for cost in costs]
+            if not self.freeze_attention:
+                outputs.insert(0, predict_disparity(logits, self.max_disp, size))
         return outputs
 
 

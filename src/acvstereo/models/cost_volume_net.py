@@ -3,8 +3,8 @@ extraction, cost volume construction, cost aggregation, disparity prediction).
 
 GwcNet, PSMNet and the paper's plug-in variants (ACV, Fast-ACV, VAP) are instances with different
 stage modules (``models.gwcnet``, ``models.psmnet``, ``models.plugins``). The stage methods
-``features``, ``cost_volume``, ``aggregate`` and ``predict`` are what ``forward`` calls, and
-``stage_modules()`` names the module of each stage (used by ``acvstereo.profiling``).
+``features``, ``cost_volume``, ``aggregate`` and ``predict`` are what ``forward`` calls; they mark
+their time as the stages of ``modules.stages`` (for ``acvstereo.profiling`` and ``benchmark``).
 """
 from __future__ import annotations
 
@@ -15,11 +15,10 @@ from torch import nn
 
 from ..modules.conv_bn import init_gwc_weights
 from ..modules.pipeline_types import Attention, StereoFeatures
+from ..modules.stages import in_stage, stage
 from ._checks import check_stereo_pair
 
-__all__ = ["CostVolumeNet", "STAGES"]
-
-STAGES = ("feature_extraction", "cost_volume", "aggregation", "prediction")
+__all__ = ["CostVolumeNet"]
 
 
 class CostVolumeNet(nn.Module):
@@ -64,10 +63,7 @@ class CostVolumeNet(nn.Module):
             return (0.5, *output_weights)  # paper: lambda_att = 0.5
         return tuple(output_weights)
 
-    def stage_modules(self) -> dict[str, nn.Module]:
-        """The module of each stage, in the order of :data:`STAGES`."""
-        return dict(zip(STAGES, (self.feature_extraction, self.volume, self.aggregation, self.prediction)))
-
+    @in_stage("features")
     def features(self, left: torch.Tensor, right: torch.Tensor) -> tuple[StereoFeatures, StereoFeatures]:
         """Stage 1: both views' features."""
         return self.feature_extraction(left), self.feature_extraction(right)
@@ -77,16 +73,19 @@ class CostVolumeNet(nn.Module):
     ) -> tuple[torch.Tensor | None, Attention | None]:
         """Stage 2: the cost volume (None in attention-only mode) and its attention (or None)."""
         frozen = torch.no_grad() if self.freeze_attention else contextlib.nullcontext()
-        with frozen:
+        with frozen, stage("attention"):
             attention = self.volume.attend(left, right)
         if self.attention_only:
             return None, attention
-        return self.volume(left, right, attention), attention
+        with stage("volumes"):
+            return self.volume(left, right, attention), attention
 
+    @in_stage("aggregation")
     def aggregate(self, volume: torch.Tensor) -> list[torch.Tensor]:
         """Stage 3: 1-channel costs, every head in training, the last in eval."""
         return self.aggregation(volume)
 
+    @in_stage("regression")  # the plug-in heads up-sample and regress in one
     def predict(
         self, costs: list[torch.Tensor], left: StereoFeatures, right: StereoFeatures,
         attention: Attention | None, size: tuple[int, int],

@@ -23,6 +23,7 @@ from torch import nn
 from ..modules.basic_conv import BasicConv, Conv2x
 from ..modules.compact_volume import compact_concat_volume
 from ..modules.conv3d import Conv3d
+from ..modules.stages import in_stage, stage
 from ..modules.f2i import FineToImportantSampler, Hypotheses
 from ..modules.feature_mobilenet import FeatureUp, MobileNetV2Features, stem_block
 from ..modules.guided_hourglass import ChannelAttention, GuidedHourglass
@@ -140,18 +141,21 @@ class _FastACVFamily(nn.Module, ABC):
     def _aggregated_costs(self, left: _ViewFeatures, right: _ViewFeatures, hyp: Hypotheses) -> list[torch.Tensor]:
         """The compact ACV over the hypotheses, aggregated: ``[B, K, H/4, W/4]`` costs of the final
         hourglass, then (training only) of each stacked hourglass in order."""
-        volume = compact_concat_volume(
-            self.concat_feature(left.pyramid[0]), self.concat_feature(right.pyramid[0]),
-            hyp.disparities, hyp.probabilities if self.attention_filter else None,
-        )
-        volume = self.concat_feature_att_4(self.concat_stem(volume), left.pyramid[0])
-        intermediate = []
-        for hourglass in self.stacked_hourglasses:
-            volume = hourglass.upsampled_volume(volume, left.pyramid)
-            if self.training:
-                intermediate.append(hourglass.cost(volume).squeeze(1))
-        return [self.hourglass(volume, left.pyramid).squeeze(1), *intermediate]
+        with stage("volumes"):
+            volume = compact_concat_volume(
+                self.concat_feature(left.pyramid[0]), self.concat_feature(right.pyramid[0]),
+                hyp.disparities, hyp.probabilities if self.attention_filter else None,
+            )
+        with stage("aggregation"):
+            volume = self.concat_feature_att_4(self.concat_stem(volume), left.pyramid[0])
+            intermediate = []
+            for hourglass in self.stacked_hourglasses:
+                volume = hourglass.upsampled_volume(volume, left.pyramid)
+                if self.training:
+                    intermediate.append(hourglass.cost(volume).squeeze(1))
+            return [self.hourglass(volume, left.pyramid).squeeze(1), *intermediate]
 
+    @in_stage("upsampling")
     def _superpixel_weights(self, left: _ViewFeatures) -> torch.Tensor:
         return F.softmax(self.spx(self.spx_2(self.spx_4(left.pyramid[0]), left.stem_2)), dim=1)
 
@@ -160,15 +164,19 @@ class _FastACVFamily(nn.Module, ABC):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(pred_up [B, H, W], pred [B, 1, H/4, W/4])`` of one ``[B, K, H/4, W/4]`` cost; ``pred_up``
         in full-resolution pixels, ``pred`` in 1/4-resolution pixels."""
-        pred = topk_regression(cost, hyp.disparities, _REGRESSION_TOP)
-        return superpixel_upsample(pred, spx_weights) * _SCALE, pred
+        with stage("regression"):
+            pred = topk_regression(cost, hyp.disparities, _REGRESSION_TOP)
+        with stage("upsampling"):
+            return superpixel_upsample(pred, spx_weights) * _SCALE, pred
 
     def _attention_prediction(
         self, logits: torch.Tensor, hyp: Hypotheses, spx_weights: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(pred_att_up, pred_att)`` in full-resolution pixels and the attention distribution."""
-        pred_att, probabilities = attention_regression(logits, hyp.indices, hyp.disparities)
-        pred_att_up = superpixel_upsample(pred_att.unsqueeze(1), spx_weights)
+        with stage("regression"):
+            pred_att, probabilities = attention_regression(logits, hyp.indices, hyp.disparities)
+        with stage("upsampling"):
+            pred_att_up = superpixel_upsample(pred_att.unsqueeze(1), spx_weights)
         return pred_att_up * _SCALE, pred_att * _SCALE, probabilities
 
     def forward(
@@ -192,9 +200,11 @@ class _FastACVFamily(nn.Module, ABC):
         check_stereo_pair(left, right, self.input_multiple)
         if return_confidence and self.training:
             raise ValueError("return_confidence needs the model in eval mode (call model.eval())")
-        left_view, right_view = self._view_features(left), self._view_features(right)
-        logits, vap_confidence = self._attention_logits(left_view, right_view)
-        hyp = self.sampler(logits)
+        with stage("features"):
+            left_view, right_view = self._view_features(left), self._view_features(right)
+        with stage("attention"):
+            logits, vap_confidence = self._attention_logits(left_view, right_view)
+            hyp = self.sampler(logits)
         spx_weights = self._superpixel_weights(left_view)
 
         if self.attention_only:
@@ -215,10 +225,12 @@ class _FastACVFamily(nn.Module, ABC):
             distribution, estimate = F.softmax(cost, dim=1), pred
         if not return_confidence:
             return [disparity]
-        confidence = hypothesis_confidence(distribution, hyp.disparities, estimate)
-        if vap_confidence is not None:
-            confidence = confidence * vap_confidence
-        return [disparity, superpixel_upsample(confidence, spx_weights).clamp(0.0, 1.0)]
+        with stage("regression"):
+            confidence = hypothesis_confidence(distribution, hyp.disparities, estimate)
+            if vap_confidence is not None:
+                confidence = confidence * vap_confidence
+        with stage("upsampling"):
+            return [disparity, superpixel_upsample(confidence, spx_weights).clamp(0.0, 1.0)]
 
 
 class FastACVNet(_FastACVFamily):
@@ -248,10 +260,11 @@ class FastACVNet(_FastACVFamily):
         self, left: _ViewFeatures, right: _ViewFeatures
     ) -> tuple[torch.Tensor, torch.Tensor]:
         groups = 12
-        volume = groupwise_correlation_volume(
-            l2_normalize_groups(left.pyramid[1], groups), l2_normalize_groups(right.pyramid[1], groups),
-            self.max_disp // 8, groups,
-        )
+        with stage("volumes"):
+            volume = groupwise_correlation_volume(
+                l2_normalize_groups(left.pyramid[1], groups), l2_normalize_groups(right.pyramid[1], groups),
+                self.max_disp // 8, groups,
+            )
         volume = self.corr_feature_att_8(self.patch(volume), left.pyramid[1])
         coarse = self.hourglass_att(volume, left.pyramid)
         height, width = left.stem_4.shape[-2:]
@@ -278,7 +291,8 @@ class FastACVNetPlus(_FastACVFamily):
     def _attention_logits(self, left: _ViewFeatures, right: _ViewFeatures) -> tuple[torch.Tensor, None]:
         match_left = l2_normalize_groups(self.desc(self.conv(left.pyramid[0])), 1)
         match_right = l2_normalize_groups(self.desc(self.conv(right.pyramid[0])), 1)
-        volume = groupwise_correlation_volume(match_left, match_right, self.max_disp // _SCALE, 1)
+        with stage("volumes"):
+            volume = groupwise_correlation_volume(match_left, match_right, self.max_disp // _SCALE, 1)
         volume = self.corr_feature_att_4(self.corr_stem(volume), left.pyramid[0])
         return self.hourglass_att(volume, left.pyramid), None
 
