@@ -31,8 +31,6 @@ __all__ = [
     "stage_breakdown", "peak_memory", "profile_model", "parse_size",
 ]
 
-STAGE_NAMES = ("feature_extraction", "cost_volume", "aggregation", "prediction")
-
 # The paper's runtime-table stages as groups of the stages the models mark.
 PAPER_STAGES: dict[str, tuple[str, ...]] = {
     "feature_extraction": ("features", OTHER),
@@ -40,6 +38,7 @@ PAPER_STAGES: dict[str, tuple[str, ...]] = {
     "aggregation": ("aggregation",),
     "prediction": ("regression", "upsampling"),
 }
+STAGE_NAMES = tuple(PAPER_STAGES)
 
 
 @dataclass
