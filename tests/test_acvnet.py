@@ -19,6 +19,7 @@ from acvstereo.modules.feature_resnet import BasicBlock, FeatureResNet
 from acvstereo.modules.hourglass import Hourglass
 from acvstereo.modules import patch_attention as mapm
 from acvstereo.modules import regression as reg
+from acvstereo.modules.volumes import concat_volume
 from acvstereo.modules.window_attention import WindowAttention3d, padding_attention_mask
 from conftest import assert_parity
 
@@ -332,3 +333,38 @@ def test_regression_functions():
     torch.testing.assert_close(reg.predict_disparity(cost, 12, (8, 8)), reg.disparity_regression(probability))
     head = reg.cost_head(4)
     assert head(torch.randn(1, 4, 3, 4, 4)).shape == (1, 1, 3, 4, 4) and head[2].bias is None
+
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_channels_last_attention_concat_volume_is_the_standard_one(dtype):
+    torch.manual_seed(0)
+    logits, left, right = torch.randn(2, 1, 6, 3, 9), torch.randn(2, 4, 3, 9), torch.randn(2, 4, 3, 9)
+    expected = mapm.attention_filtered_volume(logits, concat_volume(left, right, 6))
+    fast_left, fast_right = (t.to(dtype).contiguous(memory_format=torch.channels_last) for t in (left, right))
+    with torch.no_grad():
+        volume = mapm.attention_concat_volume(logits, fast_left, fast_right, 6)
+    assert volume.is_contiguous(memory_format=torch.channels_last_3d) and volume.dtype == dtype
+    torch.testing.assert_close(volume.float(), expected, atol=0 if dtype == torch.float32 else 2e-2, rtol=0 if dtype == torch.float32 else 1e-2)
+
+def test_linear_upsampling_matrix_is_interpolate():
+    values = torch.randn(2, 7, 5)
+    matrix = reg.linear_upsampling_matrix(7, 23)
+    expected = F.interpolate(values.transpose(1, 2), size=23, mode="linear", align_corners=False)
+    torch.testing.assert_close(matrix @ values, expected.transpose(1, 2))
+    torch.testing.assert_close(matrix.sum(1), torch.ones(23))
+
+
+@pytest.mark.parametrize("chunk_elements", [64, 1 << 20])
+def test_upsampled_regression_matches_full_volume(monkeypatch, chunk_elements):
+    monkeypatch.setattr(reg, "_CHUNK_ELEMENTS", chunk_elements)
+    torch.manual_seed(0)
+    cost = 3 * torch.randn(2, 1, 12, 10, 14)
+    cost[0, 0, 3, 2, 5] += 300.0  # a spike no up-sampled level reaches: the max must be taken after the blend
+    size = (40, 56)
+    disparity, confidence = reg.upsampled_regression(cost, 48, size, confidence_radius=2.0)
+    probability = reg.disparity_probability(cost, 48, size)
+    expected = reg.disparity_regression(probability)
+    torch.testing.assert_close(disparity, expected, atol=1e-4, rtol=0)
+    torch.testing.assert_close(confidence, reg.probability_near(probability, expected, 2.0), atol=1e-5, rtol=0)
+    assert reg.upsampled_regression(cost, 48, size)[1] is None

@@ -104,3 +104,27 @@ def test_l2_normalize_groups_gives_unit_groups():
     torch.testing.assert_close(norms, torch.ones_like(norms), atol=1e-4, rtol=0)
     expected = features.view(2, 3, 4, 5, 11) / (features.view(2, 3, 4, 5, 11).norm(dim=2, keepdim=True) + 1e-5)
     torch.testing.assert_close(normalised, expected.view(2, 12, 5, 11))
+
+
+@pytest.mark.parametrize("width,num_disp", [(11, 4), (11, 16), (52, 12), (100, 24)])
+@pytest.mark.parametrize("layout", ["channels_last", "bf16"])
+def test_fast_path_correlation_is_the_loop_as_matrix_products(width, num_disp, layout):
+    left, right = _features(channels=16, width=width)
+    expected = _loop_gwc(left, right, num_disp, 4)
+    if layout == "channels_last":
+        left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
+        tolerance = 1e-6
+    else:
+        left, right = left.bfloat16(), right.bfloat16()
+        expected = _loop_gwc(left.float(), right.float(), num_disp, 4)
+        tolerance = 2e-2
+    volume = groupwise_correlation_volume(left, right, num_disp, 4)
+    assert volume.shape == expected.shape
+    # widths with a divisor near the tile width (52, 100) need no padding: the volume is channels-last
+    assert volume.is_contiguous(memory_format=torch.channels_last_3d) == (layout == "channels_last" and width > 11)
+    torch.testing.assert_close(volume.float(), expected, atol=tolerance, rtol=0)
+
+
+def test_fast_path_correlation_has_gradients():
+    left, right = (t.double().requires_grad_() for t in _features(channels=4, height=2, width=9, batch=1))
+    assert torch.autograd.gradcheck(lambda a, b: volumes._groupwise_tiled_matmul(a, b, 5, 2), (left, right))

@@ -21,6 +21,8 @@ from typing import Any, Callable, TypeVar
 import torch
 from torch import nn
 
+from .batchnorm_folding import fold_batchnorm
+
 __all__ = [
     "PRECISIONS",
     "cpu_supports_bf16",
@@ -114,11 +116,15 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     For the fast paths every (transposed) 2D and 3D convolution gets channels-last weights and inputs
     (oneDNN's blocked kernels are faster in that layout: measured on fp32-fast, 1.37x from the 3D
     convolutions and 1.16x more from the 2D ones on Fast-ACVNet at 384x1248; bf16's several times);
-    exact ``fp32`` is untouched.
+    exact ``fp32`` is untouched. A model in eval mode also gets its BatchNorms folded into the
+    convolutions before them (:func:`acvstereo.batchnorm_folding.fold_batchnorm`): prepared that
+    way it is for inference only.
     """
     _check_name(precision)
     if precision == "fp32":
         return model
+    if not model.training:
+        fold_batchnorm(model)
     for module in model.modules():
         if isinstance(module, _CONVS):
             module.weight.data = _channels_last(module.weight.data)

@@ -81,10 +81,40 @@ def attention_concat_volume(
     float32; the product is in the features' dtype (bf16 under autocast).
     """
     attention = _attention_weights(logits).to(left.dtype)
+    if not torch.is_grad_enabled() and _channels_last(left):
+        return _channels_last_attention_concat(attention, left, right, num_disp)
     halves = (left.unsqueeze(2), shifted_right_view(right, num_disp).permute(0, 1, 4, 2, 3))
     if torch.is_grad_enabled():  # out= is not differentiable
         return torch.cat([attention * half for half in halves], dim=1)
     out = left.new_empty(left.shape[0], 2 * left.shape[1], *attention.shape[2:])
     for half, target in zip(halves, out.chunk(2, dim=1)):
         torch.mul(attention, half, out=target)
+    return out
+
+
+def _channels_last(features: torch.Tensor) -> bool:
+    return features.is_contiguous(memory_format=torch.channels_last) and not features.is_contiguous()
+
+
+def _channels_last_attention_concat(
+    attention: torch.Tensor, left: torch.Tensor, right: torch.Tensor, num_disp: int
+) -> torch.Tensor:
+    """The same volume for channels-last features (the fast precisions), written in
+    ``channels_last_3d``, the layout of the 3D convolutions that read it: in that layout disparity d
+    is one contiguous ``[B, H, W, 2C]`` block, and ``right(x - d)`` a column offset of the
+    channels-last right features, so each block is two broadcast products over contiguous rows
+    (measured on ACVNet's volume at 384x1248, bf16, 2 cores: 0.24 s for the standard-layout build and
+    its conversion, 0.07 s this way; in the whole forward the old build took ~0.49 s)."""
+    batch, channels, height, width = left.shape
+    out = torch.empty(
+        batch, 2 * channels, num_disp, height, width, dtype=left.dtype, device=left.device,
+        memory_format=torch.channels_last_3d,
+    )
+    blocks = out.permute(0, 2, 3, 4, 1)  # [B, D, H, W, 2C], contiguous
+    weights = attention[:, 0].unsqueeze(-1)  # [B, D, H, W, 1]
+    left_rows, right_rows = left.permute(0, 2, 3, 1), right.permute(0, 2, 3, 1)  # [B, H, W, C] views
+    torch.mul(weights, left_rows.unsqueeze(1), out=blocks[..., :channels])
+    for d in range(num_disp):
+        blocks[:, d, :, :d, channels:].zero_()  # right(x - d) is outside the image
+        torch.mul(weights[:, d, :, d:], right_rows[:, :, : width - d], out=blocks[:, d, :, d:, channels:])
     return out

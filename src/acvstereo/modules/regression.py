@@ -4,7 +4,11 @@ resolution, softmax over disparities and soft-argmin regression (plus a confiden
 Inference uses :func:`upsampled_regression`, which never holds the full-resolution ``[D,H,W]``
 volume: trilinear interpolation is separable, so the low-resolution costs are interpolated along W
 once, then along H and D one chunk of output rows at a time, each chunk softmaxed and regressed.
-Per output element the arithmetic is ``F.interpolate``'s (W, then H, then D linear blends).
+Per output element the arithmetic is ``F.interpolate``'s (W, then H, then D linear blends). Along D
+the blend is one matrix product (the interpolation matrix has two taps per row; the other products
+are exact zeros), and the softmax and soft-argmin share one ``exp`` pass:
+``sum_d d e_d / sum_d e_d`` with ``e = exp(v - max v)``, both sums one more product. That is 5 passes
+over the full-resolution chunk instead of ~15 (ACVNet at 384x1248: 192 x 479k values).
 """
 from __future__ import annotations
 
@@ -24,11 +28,19 @@ __all__ = [
     "predict_disparity",
     "probability_near",
     "linear_upsampling_taps",
+    "linear_upsampling_matrix",
     "upsampled_regression",
 ]
 
-# Elements of one chunk's full-resolution probability volume [B, D, rows, W] (~32 MB fp32).
-_CHUNK_ELEMENTS = 8 * 1024 * 1024
+# Elements of one chunk's full-resolution probability volume [B, D, rows, W]: 8 MB fp32, which
+# stays in the last-level cache between the passes (measured: 0.18 s for ACVNet at 384x1248 on 2 cores,
+# 0.20 s at 32 MB, 0.23 s at 2 MB).
+_CHUNK_ELEMENTS = 2 * 1024 * 1024
+# exp() of arguments below ~-87 underflows to subnormals and zero through a path ~40x slower than the
+# vectorised one (measured: 0.95 s instead of 23 ms for ACVNet's 92M values at 384x1248). Levels
+# that far below the maximum weigh < 2e-35 against its 1 in the softmax sums, nothing in fp32, so
+# the arguments are clamped here first.
+_EXP_FLOOR = -80.0
 
 
 def cost_head(channels: int) -> nn.Sequential:
@@ -86,6 +98,16 @@ def _blend(x: torch.Tensor, dim: int, taps: tuple[torch.Tensor, torch.Tensor, to
     return x.index_select(dim, low) * (1 - frac) + x.index_select(dim, high) * frac
 
 
+def linear_upsampling_matrix(in_size: int, out_size: int, device: torch.device | None = None) -> torch.Tensor:
+    """The ``[out_size, in_size]`` matrix of :func:`linear_upsampling_taps` (``out = A @ in``)."""
+    low, high, frac = linear_upsampling_taps(in_size, out_size, device)
+    matrix = torch.zeros(out_size, in_size, device=device)
+    rows = torch.arange(out_size, device=device)
+    matrix.index_put_((rows, low), 1 - frac)
+    matrix.index_put_((rows, high), frac, accumulate=True)  # low == high at the clamped ends: 1
+    return matrix
+
+
 @full_precision
 def upsampled_regression(
     cost: torch.Tensor, max_disp: int, size: tuple[int, int], confidence_radius: float | None = None
@@ -100,17 +122,21 @@ def upsampled_regression(
     batch, depth, height, width = cost.shape
     out_h, out_w = size
     device = cost.device
-    depth_taps = linear_upsampling_taps(depth, max_disp, device)
+    depth_matrix = linear_upsampling_matrix(depth, max_disp, device)
+    levels = torch.arange(max_disp, dtype=cost.dtype, device=device)
+    moments = torch.stack((torch.ones_like(levels), levels))  # [2, D]: sum e_d, sum d e_d
     row_taps = linear_upsampling_taps(height, out_h, device)
     along_w = _blend(cost, 3, linear_upsampling_taps(width, out_w, device))
     disparities, confidences = [], []
     for rows in row_chunks(out_h, batch * max_disp * out_w, _CHUNK_ELEMENTS):
-        chunk_taps = tuple(t[rows] for t in row_taps)
-        volume = _blend(_blend(along_w, 2, chunk_taps), 1, depth_taps)
-        probability = F.softmax(volume, dim=1)
-        disparity = disparity_regression(probability)
+        along_h = _blend(along_w, 2, tuple(t[rows] for t in row_taps))
+        volume = torch.matmul(depth_matrix, along_h.flatten(2))  # [B, D, rows * W]
+        volume = volume.sub_(volume.amax(dim=1, keepdim=True)).clamp_(min=_EXP_FLOOR).exp_()
+        total, weighted = torch.matmul(moments, volume).unbind(1)
+        disparity = (weighted / total).view(batch, -1, out_w)
         disparities.append(disparity)
         if confidence_radius is not None:
+            probability = (volume / total.unsqueeze(1)).view(batch, max_disp, -1, out_w)
             confidences.append(probability_near(probability, disparity, confidence_radius))
     disparity = torch.cat(disparities, dim=1)
     return disparity, torch.cat(confidences, dim=1) if confidence_radius is not None else None

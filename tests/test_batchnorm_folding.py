@@ -1,0 +1,84 @@
+"""BatchNorm folding of the fast precisions: every folded norm is applied to its conv's output, and
+folding changes no model's output beyond rounding."""
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from torch import nn
+
+from acvstereo import create_model
+from acvstereo.batchnorm_folding import fold_batchnorm, foldable_pairs
+from acvstereo.modules.basic_conv import BasicConv
+from acvstereo.precision import prepare_model
+from acvstereo.registry import list_models
+
+_TOP_K_MODELS = ("fast", "vap")  # F2I near-ties of random weights flip under any rounding change
+
+
+def _randomised_norms(model: nn.Module) -> nn.Module:
+    generator = torch.Generator().manual_seed(1)
+    for module in model.modules():
+        if isinstance(module, nn.modules.batchnorm._BatchNorm):
+            size = module.num_features
+            module.running_mean.copy_(0.2 * torch.randn(size, generator=generator))
+            module.running_var.copy_(0.5 + torch.rand(size, generator=generator))
+            module.weight.data.copy_(0.8 + 0.4 * torch.rand(size, generator=generator))
+            module.bias.data.copy_(0.1 * torch.randn(size, generator=generator))
+    return model.eval()
+
+
+def _pair(size: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+    torch.manual_seed(0)
+    return torch.randn(1, 3, size, 2 * size), torch.randn(1, 3, size, 2 * size)
+
+
+@pytest.mark.parametrize("name", list_models())
+def test_every_folded_norm_reads_its_convs_output(name):
+    torch.manual_seed(0)
+    model = _randomised_norms(create_model(name))
+    pairs = foldable_pairs(model)
+    assert pairs, f"{name}: nothing to fold"
+    outputs, inputs = {}, {}
+    hooks = [conv.register_forward_hook(lambda m, a, out: outputs.setdefault(id(m), []).append(out.data_ptr()))
+             for _, _, conv, _ in pairs]
+    hooks += [norm.register_forward_pre_hook(lambda m, a: inputs.setdefault(id(m), []).append(a[0].data_ptr()))
+              for _, _, _, norm in pairs]
+    with torch.no_grad():
+        model(*_pair())
+    for hook in hooks:
+        hook.remove()
+    for _, name_in_parent, conv, norm in pairs:
+        assert inputs.get(id(norm), []) == outputs.get(id(conv), [])[: len(inputs.get(id(norm), []))], name_in_parent
+
+
+@pytest.mark.parametrize("name", ["acvnet", "fast_acvnet", "fast_acvnet_plus", "gwcnet_fast_acv", "psmnet_acv"])
+def test_folding_keeps_the_output(name):
+    torch.manual_seed(0)
+    model = _randomised_norms(create_model(name))
+    folded = copy.deepcopy(model)
+    count = fold_batchnorm(folded)
+    assert count == len(foldable_pairs(model)) and not foldable_pairs(folded)
+    with torch.no_grad():
+        expected, actual = model(*_pair())[0], folded(*_pair())[0]
+    close = ((expected - actual).abs() <= 1e-3 + 1e-4 * expected.abs()).float().mean().item()
+    assert close >= (0.97 if any(part in name for part in _TOP_K_MODELS) else 1.0), close
+
+
+def test_unused_and_training_norms_are_left_alone():
+    block = BasicConv(4, 4, bn=False, kernel_size=3, padding=1)
+    assert foldable_pairs(block.eval()) == []
+    sequential = nn.Sequential(nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4))
+    assert foldable_pairs(sequential) == []  # training mode: batch statistics, nothing to fold
+    assert fold_batchnorm(sequential.eval()) == 1 and isinstance(sequential[1], nn.Identity)
+
+
+def test_prepare_model_folds_only_eval_models_on_fast_paths():
+    def norms(model):
+        return sum(isinstance(m, nn.BatchNorm2d) for m in model.modules())
+
+    for precision, training, kept in (("fp32", False, True), ("fp32-fast", True, True), ("fp32-fast", False, False)):
+        model = nn.Sequential(nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4)).train(training)
+        prepare_model(model, precision)
+        assert (norms(model) == 1) == kept, (precision, training)
