@@ -119,6 +119,25 @@ def test_compact_concat_volume_weights_both_halves():
     torch.testing.assert_close(volume[:, 3:, 1, :, 0], torch.zeros(1, 3, 2), atol=1e-6, rtol=0)
 
 
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("weighted", [True, False])
+def test_channels_last_compact_volume_is_the_sampled_one(dtype, weighted):
+    generator = torch.Generator().manual_seed(0)
+    left, right = torch.randn(2, 4, 3, 10, generator=generator), torch.randn(2, 4, 3, 10, generator=generator)
+    hypotheses = torch.randint(0, 12, (2, 5, 3, 10), generator=generator).sort(1).values.float()
+    weights = torch.rand(2, 1, 5, 3, 10, generator=generator) if weighted else None
+    expected = compact_concat_volume(left, right, hypotheses, weights)
+    fast_left, fast_right = (t.to(dtype).contiguous(memory_format=torch.channels_last) for t in (left, right))
+    with torch.no_grad():
+        volume = compact_concat_volume(fast_left, fast_right, hypotheses, weights)
+    assert volume.is_contiguous(memory_format=torch.channels_last_3d) and volume.dtype == dtype
+    tolerance = 1e-4 if dtype == torch.float32 else 2e-2  # grid_sample's integer positions are off by rounding
+    torch.testing.assert_close(volume.float(), expected, atol=tolerance, rtol=tolerance)
+    with torch.no_grad():  # fractional hypotheses (VAP's) keep the sampling
+        fractional = compact_concat_volume(fast_left.float(), fast_right.float(), hypotheses + 0.5, weights)
+    assert not fractional.is_contiguous(memory_format=torch.channels_last_3d)
+
 def test_top2_regression():
     cost = torch.tensor([0.0, 4.0, 1.0, 4.0 + math.log(3.0)]).view(1, 4, 1, 1)
     hypotheses = torch.tensor([2.0, 5.0, 6.0, 9.0]).view(1, 4, 1, 1)

@@ -3,6 +3,11 @@
 The right features are warped with ``grid_sample`` exactly as released (bilinear, zero padding,
 ``align_corners=True``, x normalised as ``x / ((W - 1) / 2) - 1``), so fractional hypotheses (VAP's
 sampled disparities) and integer ones (F2I's) share one code path and the released numbers.
+The fast precisions (channels-last features, inference) build the volume of integer hypotheses in
+``channels_last_3d`` instead, the layout of the 3D convolution that reads it, by indexing the right
+features' rows: a sample at an integer position is that column (``grid_sample`` gets it to rounding).
+Measured on Fast-ACVNet at 384x1248, bf16, 2 AMX cores: ~0.13 s (sampling, weighting, concatenation
+and the layout conversion) → see ``docs/benchmarks.md``.
 """
 from __future__ import annotations
 
@@ -36,7 +41,46 @@ def compact_concat_volume(
     before concatenating gives the same numbers without materialising the unweighted volume.
     ``weights=None`` leaves the volume unfiltered (the paper's cascade cost volume).
     """
+    if not torch.is_grad_enabled() and _channels_last(left) and _integral(hypotheses):
+        return _channels_last_compact_volume(left, right, hypotheses.long(), weights)
     warped = warp_right_features(right, hypotheses)
     if weights is None:
         return torch.cat((left.unsqueeze(2).expand(-1, -1, hypotheses.shape[1], -1, -1), warped), dim=1)
     return torch.cat((weights * left.unsqueeze(2), weights * warped), dim=1)
+
+
+def _channels_last(features: torch.Tensor) -> bool:
+    return features.is_contiguous(memory_format=torch.channels_last) and not features.is_contiguous()
+
+
+def _integral(hypotheses: torch.Tensor) -> bool:
+    return bool(torch.equal(hypotheses, hypotheses.round()))
+
+
+def _channels_last_compact_volume(
+    left: torch.Tensor, right: torch.Tensor, hypotheses: torch.Tensor, weights: torch.Tensor | None
+) -> torch.Tensor:
+    """The volume of integer ``hypotheses`` ``[B, K, H, W]`` written as ``[B, K, H, W, 2C]`` blocks
+    (``channels_last_3d`` of ``[B, 2C, K, H, W]``) in the features' dtype."""
+    batch, channels, height, width = left.shape
+    num_hypotheses = hypotheses.shape[1]
+    margin = max(int(hypotheses.max()), 0)  # right columns x - d < 0 read zeros from a left margin
+    right_rows = F.pad(right, (margin, 0)).permute(0, 2, 3, 1)  # [B, H, margin + W, C]
+    columns = torch.arange(width, device=left.device) + margin - hypotheses  # [B, K, H, W]
+    index_b = torch.arange(batch, device=left.device).view(-1, 1, 1, 1)
+    index_h = torch.arange(height, device=left.device).view(1, 1, -1, 1)
+    out = torch.empty(
+        batch, 2 * channels, num_hypotheses, height, width, dtype=left.dtype, device=left.device,
+        memory_format=torch.channels_last_3d,
+    )
+    blocks = out.permute(0, 2, 3, 4, 1)  # [B, K, H, W, 2C], contiguous
+    left_rows = left.permute(0, 2, 3, 1).unsqueeze(1)  # [B, 1, H, W, C]
+    warped = right_rows[index_b, index_h, columns]  # [B, K, H, W, C]
+    if weights is None:
+        blocks[..., :channels].copy_(left_rows.expand(-1, num_hypotheses, -1, -1, -1))
+        blocks[..., channels:].copy_(warped)
+    else:
+        scale = weights[:, 0].unsqueeze(-1).to(left.dtype)  # [B, K, H, W, 1]
+        torch.mul(scale, left_rows, out=blocks[..., :channels])
+        torch.mul(scale, warped, out=blocks[..., channels:])
+    return out
