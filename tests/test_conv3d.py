@@ -95,3 +95,25 @@ def test_channels_last_inputs_always_run_in_onednn(shape, kwargs):
         if not stock_uses_slow_conv3d(x, stock):  # the stock path is oneDNN too: the same kernel
             assert torch.equal(ours(x), expected)
     assert not _stock_ran_slow_conv3d(ours, x)
+
+
+@pytest.mark.parametrize("kwargs", [
+    CASES[-2][1], CASES[-1][1],
+    dict(in_channels=6, out_channels=4, kernel_size=(1, 3, 3), padding=(0, 2, 2), dilation=(1, 2, 2), bias=True),
+    dict(in_channels=6, out_channels=6, kernel_size=(1, 3, 3), stride=(1, 2, 2), padding=(0, 1, 1), groups=3),
+])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_channels_last_one_plane_kernels_run_per_plane(kwargs, dtype):
+    stock, ours = _pair(kwargs)
+    stock.to(memory_format=torch.channels_last_3d)
+    ours.to(memory_format=torch.channels_last_3d)
+    x = torch.randn(2, kwargs["in_channels"], 5, 12, 20).contiguous(memory_format=torch.channels_last_3d)
+    x.requires_grad_()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        expected, actual = stock(x), ours(x)
+    assert actual.is_contiguous(memory_format=torch.channels_last_3d) and actual.dtype == expected.dtype
+    tolerance = 1e-5 if dtype == torch.float32 else 1e-2
+    torch.testing.assert_close(actual, expected, rtol=tolerance, atol=tolerance)
+    (grad,) = torch.autograd.grad(actual.float().sum(), x)
+    (expected_grad,) = torch.autograd.grad(expected.float().sum(), x)
+    torch.testing.assert_close(grad, expected_grad, rtol=tolerance, atol=tolerance)

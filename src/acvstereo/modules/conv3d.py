@@ -16,6 +16,8 @@ PyTorch's dispatch costs most of the Fast-ACVNet forward on a CPU at batch 1, in
   was chosen for speed.
 - A depthwise (1, k, k) Conv3d (the ACV patch convolutions) is the same computation as a depthwise
   Conv2d over the ``C·D`` planes of a free ``[N, C·D, H, W]`` view, which oneDNN runs 2–3× faster.
+  In ``channels_last_3d`` any (1, k, k) Conv3d is a 2D convolution over the free ``[N·D, C, H, W]``
+  channels-last view of its depth planes (every dtype, training too): 6× faster dilated.
 
 Only inference takes these routes: anything recording gradients keeps the stock path, and so do
 export, scripting and compilation (the graph then holds the standard convolution). The tests check
@@ -54,6 +56,18 @@ def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
     return not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
 
 
+def _channels_last_route_allowed(x: torch.Tensor) -> bool:
+    """A ``channels_last_3d`` CPU input outside export, scripting and compilation (any dtype,
+    autocast and gradients included: the route is views and a stock 2D convolution)."""
+    if torch.jit.is_scripting() or torch.jit.is_tracing():
+        return False
+    if torch.compiler.is_compiling() or torch.compiler.is_exporting():
+        return False
+    return x.device.type == "cpu" and x.dim() == 5 and x.is_contiguous(memory_format=torch.channels_last_3d) and (
+        not x.is_contiguous()
+    )
+
+
 def _onednn_enabled() -> bool:
     return torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
 
@@ -87,6 +101,8 @@ class Conv3d(nn.Conv3d):
     (channels-last inputs: oneDNN's numbers, always)."""
 
     def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        if self._is_per_plane() and _channels_last_route_allowed(x):
+            return self._per_plane(x, weight, bias)
         routable = (
             self.padding_mode == "zeros" and not isinstance(self.padding, str)
             and _inference_route_allowed(x, weight)
@@ -141,6 +157,24 @@ class Conv3d(nn.Conv3d):
             else:
                 torch.addmm(bias[:, None], matrix, columns, out=target)
         return out
+
+    def _is_per_plane(self) -> bool:
+        """A (1, k, k) kernel that maps each depth plane to itself: a 2D convolution per plane."""
+        return (
+            self.padding_mode == "zeros" and not isinstance(self.padding, str)
+            and self.kernel_size[0] == 1 and self.stride[0] == 1 and self.padding[0] == 0
+        )
+
+    def _per_plane(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        """The convolution of a ``channels_last_3d`` input as a 2D one over its depth planes: in that
+        layout ``[N, C, D, H, W]`` is a free channels-last ``[N·D, C, H, W]`` view, and the output
+        comes back as a free view too. oneDNN's 3D depthwise kernel is ~6x slower dilated than
+        undilated (ACVNet's MAPM levels, dilations 2 and 3: 118 vs 17 ms for 16 groups over
+        ``[1, 16, 48, 96, 312]`` in bf16); its 2D kernel is not (20 ms), and the numbers match."""
+        batch, channels, depth, height, width = x.shape
+        planes = x.permute(0, 2, 1, 3, 4).reshape(batch * depth, channels, height, width)
+        out = F.conv2d(planes, weight[:, :, 0], bias, self.stride[1:], self.padding[1:], self.dilation[1:], self.groups)
+        return out.view(batch, depth, *out.shape[1:]).permute(0, 2, 1, 3, 4)
 
     def _is_depthwise_planar(self) -> bool:
         return (
