@@ -339,7 +339,8 @@ def test_regression_functions():
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 def test_channels_last_attention_concat_volume_is_the_standard_one(dtype):
     torch.manual_seed(0)
-    logits, left, right = torch.randn(2, 1, 6, 3, 9), torch.randn(2, 4, 3, 9), torch.randn(2, 4, 3, 9)
+    width = 9 if dtype == torch.float32 else 4  # bf16: more disparities than columns
+    logits, left, right = torch.randn(2, 1, 6, 3, width), torch.randn(2, 4, 3, width), torch.randn(2, 4, 3, width)
     expected = mapm.attention_filtered_volume(logits, concat_volume(left, right, 6))
     fast_left, fast_right = (t.to(dtype).contiguous(memory_format=torch.channels_last) for t in (left, right))
     with torch.no_grad():

@@ -29,10 +29,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["Conv3d", "stock_uses_slow_conv3d"]
+__all__ = ["Conv3d", "conv_add_relu", "stock_uses_slow_conv3d"]
 
 
 _MIN_CHUNK_COLUMNS = 8192
+# oneDNN's fused convolution kernels (what inductor uses on CPU), where this build has them.
+_FUSED_KERNELS = hasattr(torch.ops.mkldnn, "_convolution_pointwise")
 
 
 def _depth_groups(depth: int, plane: int) -> list[tuple[int, int]]:
@@ -100,7 +102,31 @@ class Conv3d(nn.Conv3d):
     """``nn.Conv3d`` with the same parameters, state-dict keys and numbers, faster at CPU inference
     (channels-last inputs: oneDNN's numbers, always)."""
 
+    # Set by acvstereo.fusion.fuse_conv_relu (fast precisions): this convolution applies the ReLU
+    # that followed it, in oneDNN's kernel where it can (one pass over the output fewer).
+    fused_relu = False
+
     def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        if not self.fused_relu:
+            return self._plain_conv_forward(x, weight, bias)
+        if not self._is_per_plane() and self._onednn_fusable(x):
+            return torch.ops.mkldnn._convolution_pointwise(x, *self._onednn_arguments(x, weight, bias), "relu", [], "")
+        return F.relu(self._plain_conv_forward(x, weight, bias), inplace=True)
+
+    def _onednn_fusable(self, x: torch.Tensor) -> bool:
+        return (
+            _FUSED_KERNELS and self.padding_mode == "zeros"
+            and not isinstance(self.padding, str) and x.dtype in (torch.float32, torch.bfloat16)
+            and _channels_last_route_allowed(x) and _onednn_enabled()
+            and not (torch.is_grad_enabled() and (x.requires_grad or self.weight.requires_grad))
+        )
+
+    def _onednn_arguments(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> tuple:
+        """Weights in the input's dtype (these kernels are outside autocast), then the geometry."""
+        bias = None if bias is None else bias.to(x.dtype)
+        return (weight.to(x.dtype), bias, list(self.padding), list(self.stride), list(self.dilation), self.groups)
+
+    def _plain_conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
         if self._is_per_plane() and _channels_last_route_allowed(x):
             return self._per_plane(x, weight, bias)
         routable = (
@@ -192,3 +218,19 @@ class Conv3d(nn.Conv3d):
             channels * depth,
         )
         return out.reshape(batch, channels, depth, *out.shape[-2:])
+
+
+def conv_add_relu(block: nn.Module, x: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
+    """``relu(other + block(x))`` for a ``convbn_3d`` ``block`` (a Conv3d and its BatchNorm).
+
+    Once the BatchNorm is folded (``acvstereo.fusion``, the fast precisions), oneDNN computes the
+    convolution, the sum and the ReLU in one kernel on ``channels_last_3d`` inputs (the hourglass
+    skip connections of ACVNet: 104 → 34 ms each over ``[1, 32, 48, 96, 312]`` in bf16); anywhere
+    else it is the plain expression, evaluated in that order.
+    """
+    conv, norm = block[0], block[1]
+    if isinstance(conv, Conv3d) and isinstance(norm, nn.Identity) and not conv.fused_relu and conv._onednn_fusable(x):
+        other = other.to(x.dtype).contiguous(memory_format=torch.channels_last_3d)
+        arguments = conv._onednn_arguments(x, conv.weight, conv.bias)
+        return torch.ops.mkldnn._convolution_pointwise.binary(x, other, *arguments, "add", None, "relu", [], "")
+    return F.relu(other + block(x), inplace=True)

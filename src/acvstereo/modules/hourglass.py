@@ -3,9 +3,9 @@ bottom, two transposed-conv levels with 1x1x1 skip connections."""
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
+from .conv3d import conv_add_relu
 from .conv_bn import convbn_3d, deconvbn_3d
 from .window_attention import WindowAttention3d
 
@@ -43,5 +43,5 @@ class Hourglass(nn.Module):
         bottom = self.conv4(self.conv3(conv2))
         if self.attention_block is not None:
             bottom = self.attention_block(bottom)
-        conv5 = F.relu(self.conv5(bottom) + self.redir2(conv2), inplace=True)
-        return F.relu(self.conv6(conv5) + self.redir1(volume), inplace=True)
+        conv5 = conv_add_relu(self.redir2, conv2, self.conv5(bottom))
+        return conv_add_relu(self.redir1, volume, self.conv6(conv5))

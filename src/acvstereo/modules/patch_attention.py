@@ -116,5 +116,6 @@ def _channels_last_attention_concat(
     torch.mul(weights, left_rows.unsqueeze(1), out=blocks[..., :channels])
     for d in range(num_disp):
         blocks[:, d, :, :d, channels:].zero_()  # right(x - d) is outside the image
-        torch.mul(weights[:, d, :, d:], right_rows[:, :, : width - d], out=blocks[:, d, :, d:, channels:])
+        if d < width:
+            torch.mul(weights[:, d, :, d:], right_rows[:, :, : width - d], out=blocks[:, d, :, d:, channels:])
     return out

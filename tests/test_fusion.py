@@ -1,5 +1,6 @@
-"""BatchNorm folding of the fast precisions: every folded norm is applied to its conv's output, and
-folding changes no model's output beyond rounding."""
+"""Inference fusion of the fast precisions: every folded norm is applied to its conv's output,
+folding changes no model's output beyond rounding, and the fused ReLUs / skip connections compute
+what the unfused modules do."""
 from __future__ import annotations
 
 import copy
@@ -9,8 +10,11 @@ import torch
 from torch import nn
 
 from acvstereo import create_model
-from acvstereo.batchnorm_folding import fold_batchnorm, foldable_pairs
+from acvstereo.fusion import fold_batchnorm, foldable_pairs, fuse_conv_relu
 from acvstereo.modules.basic_conv import BasicConv
+from acvstereo.modules.conv3d import Conv3d, conv_add_relu
+from acvstereo.modules.conv_bn import convbn_3d
+from acvstereo.modules.hourglass import Hourglass
 from acvstereo.precision import prepare_model
 from acvstereo.registry import list_models
 
@@ -82,3 +86,39 @@ def test_prepare_model_folds_only_eval_models_on_fast_paths():
         model = nn.Sequential(nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4)).train(training)
         prepare_model(model, precision)
         assert (norms(model) == 1) == kept, (precision, training)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_fused_relu_and_skip_connections_keep_the_hourglass(dtype):
+    torch.manual_seed(0)
+    hourglass = _randomised_norms(Hourglass(8, num_heads=2, block=(2, 2, 2)))
+    fused = copy.deepcopy(hourglass)
+    fold_batchnorm(fused)
+    assert fuse_conv_relu(fused) == 4 and fused.conv1[0][0].fused_relu and isinstance(fused.conv1[1], nn.Identity)
+    fold_batchnorm(hourglass)
+    prepare_model(hourglass.train(), "fp32-fast").eval()  # in train mode: the channels-last hooks only
+    prepare_model(fused, "fp32-fast")
+    volume = torch.randn(1, 8, 8, 12, 16).contiguous(memory_format=torch.channels_last_3d)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        expected, actual = hourglass(volume), fused(volume)
+    tolerance = 1e-5 if dtype == torch.float32 else 5e-2
+    torch.testing.assert_close(actual.float(), expected.float(), rtol=tolerance, atol=tolerance)
+
+
+def test_conv_add_relu_is_the_plain_expression_off_the_fast_path():
+    torch.manual_seed(0)
+    block = _randomised_norms(convbn_3d(4, 4, 1, 1, 0))
+    x, other = torch.randn(1, 4, 3, 5, 6), torch.randn(1, 4, 3, 5, 6)
+    expected = torch.relu(other + block(x))
+    assert torch.equal(conv_add_relu(block, x, other.clone()), expected)
+    fold_batchnorm(block)
+    fast = conv_add_relu(block, x.contiguous(memory_format=torch.channels_last_3d), other)
+    torch.testing.assert_close(fast, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_fused_relu_conv_still_applies_relu_where_onednn_cannot():
+    conv = Conv3d(3, 4, 3, padding=1)
+    conv.fused_relu = True
+    x = torch.randn(1, 3, 4, 5, 6, requires_grad=True)  # standard layout, recording gradients
+    out = conv(x)
+    assert out.min() >= 0 and out.requires_grad
