@@ -2,6 +2,8 @@
 preparation, and the bf16 path on the real fixture crops (runs, deterministic, close to fp32)."""
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from torch import nn
@@ -155,3 +157,21 @@ def test_fp32_fast_path_is_deterministic_and_within_1px_of_the_reference(referen
     within = ((first - case["eval_out"][0]).abs() <= 1.0).float().mean().item()
     print(f"{name}/{case_name}: fp32-fast within 1 px of the reference on {within:.2%} of pixels")
     assert within >= 0.99
+
+
+def test_strided_depthwise_convs_train_in_fp32_under_cpu_autocast():
+    model = nn.Sequential(nn.Conv2d(4, 4, 3, stride=2, padding=1, groups=4), nn.Conv2d(4, 4, 3, padding=1))
+    prepare_model(model, "bf16")
+    x = torch.randn(1, 4, 8, 8, requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        strided = model[0](x)
+        with torch.no_grad():
+            inference = model[0](x)
+    assert strided.dtype == torch.bfloat16 and strided.requires_grad
+    expected = torch.nn.functional.conv2d(x, model[0].weight, model[0].bias, 2, 1, 1, 4)
+    torch.testing.assert_close(strided.float(), expected, atol=1e-2, rtol=1e-2)  # fp32 math, rounded once
+    assert inference.dtype == torch.bfloat16
+    strided.float().sum().backward()
+    assert x.grad is not None
+    copied = copy.deepcopy(model)  # the forward stays bound to its own module
+    assert copied[0].forward.__self__ is copied[0]

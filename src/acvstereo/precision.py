@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import types
 import warnings
 from pathlib import Path
 from typing import Any, Callable, TypeVar
@@ -118,7 +119,8 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     convolutions and 1.16x more from the 2D ones on Fast-ACVNet at 384x1248; bf16's several times);
     exact ``fp32`` is untouched. A model in eval mode also gets its BatchNorms folded into the
     convolutions before them and the ReLUs after its 3D convolutions fused into them
-    (:mod:`acvstereo.fusion`): prepared that way it is for inference only.
+    (:mod:`acvstereo.fusion`): prepared that way it is for inference only. Strided depthwise 2D
+    convolutions run in fp32 while they record gradients under CPU bf16 autocast (training).
     """
     _check_name(precision)
     if precision == "fp32":
@@ -130,7 +132,27 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
         if isinstance(module, _CONVS):
             module.weight.data = _channels_last(module.weight.data)
             module.register_forward_pre_hook(_channels_last_input)
+        if _is_strided_depthwise(module):
+            module.forward = types.MethodType(_fp32_while_training_on_cpu, module)
     return model
+
+
+def _is_strided_depthwise(module: nn.Module) -> bool:
+    return (
+        type(module) is nn.Conv2d and module.groups == module.in_channels > 1
+        and any(step > 1 for step in module.stride)
+    )
+
+
+def _fp32_while_training_on_cpu(self: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """A strided depthwise Conv2d's forward: in fp32 when it records gradients under CPU bf16
+    autocast. oneDNN's bf16 backward of these is slow (MobileNetV2's stride-2 3x3 over
+    ``[2, 96, 128, 256]``: 41 ms fp32 + casts 15 ms); a Fast-ACVNet training step at batch 2,
+    256x512 on 2 AMX cores takes 1.07 → 0.99 s. Anywhere else it is the plain forward."""
+    if not (torch.is_grad_enabled() and torch.is_autocast_enabled("cpu") and x.device.type == "cpu"):
+        return nn.Conv2d.forward(self, x)
+    with torch.autocast("cpu", enabled=False):
+        return nn.Conv2d.forward(self, x.float()).to(torch.get_autocast_dtype("cpu"))
 
 
 def _as_float32(value: Any) -> Any:

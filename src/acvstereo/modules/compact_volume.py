@@ -3,11 +3,12 @@
 The right features are warped with ``grid_sample`` exactly as released (bilinear, zero padding,
 ``align_corners=True``, x normalised as ``x / ((W - 1) / 2) - 1``), so fractional hypotheses (VAP's
 sampled disparities) and integer ones (F2I's) share one code path and the released numbers.
-The fast precisions (channels-last features, inference) build the volume of integer hypotheses in
-``channels_last_3d`` instead, the layout of the 3D convolution that reads it, by indexing the right
-features' rows: a sample at an integer position is that column (``grid_sample`` gets it to rounding).
-Measured on Fast-ACVNet at 384x1248, bf16, 2 AMX cores: ~0.13 s (sampling, weighting, concatenation
-and the layout conversion) → see ``docs/benchmarks.md``.
+The fast precisions (channels-last features: inference and bf16 training) build the volume of
+integer hypotheses in ``channels_last_3d`` instead, the layout of the 3D convolution that reads it,
+by selecting the right features' rows: a sample at an integer position is that column
+(``grid_sample`` gets it to rounding). Measured on a 2-core AMX CPU in bf16: Fast-ACVNet's volume at
+384x1248 0.11 → 0.04 s (sampling, weighting, concatenation and the layout conversion); in training
+(batch 2, 256x512, forward + backward) 84 → 65 ms.
 """
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def compact_concat_volume(
     before concatenating gives the same numbers without materialising the unweighted volume.
     ``weights=None`` leaves the volume unfiltered (the paper's cascade cost volume).
     """
-    if not torch.is_grad_enabled() and _channels_last(left) and _integral(hypotheses):
+    if _channels_last(left) and _integral(hypotheses):
         return _channels_last_compact_volume(left, right, hypotheses.long(), weights)
     warped = warp_right_features(right, hypotheses)
     if weights is None:
@@ -65,17 +66,23 @@ def _channels_last_compact_volume(
     batch, channels, height, width = left.shape
     num_hypotheses = hypotheses.shape[1]
     margin = max(int(hypotheses.max()), 0)  # right columns x - d < 0 read zeros from a left margin
-    right_rows = F.pad(right, (margin, 0)).permute(0, 2, 3, 1)  # [B, H, margin + W, C]
-    columns = torch.arange(width, device=left.device) + margin - hypotheses  # [B, K, H, W]
-    index_b = torch.arange(batch, device=left.device).view(-1, 1, 1, 1)
-    index_h = torch.arange(height, device=left.device).view(1, 1, -1, 1)
+    padded_width = margin + width
+    right_rows = F.pad(right, (margin, 0)).permute(0, 2, 3, 1).reshape(batch, height * padded_width, channels)
+    rows = torch.arange(height, device=left.device).view(1, 1, -1, 1) * padded_width
+    positions = (rows + torch.arange(width, device=left.device) + margin - hypotheses).view(batch, -1)
+    # index_select per image: 2.4x faster than advanced indexing (forward + backward), 4x than gather
+    warped = torch.stack([right_rows[b].index_select(0, positions[b]) for b in range(batch)])
+    warped = warped.view(batch, num_hypotheses, height, width, channels)
+    left_rows = left.permute(0, 2, 3, 1).unsqueeze(1)  # [B, 1, H, W, C]
+    if torch.is_grad_enabled():  # the same blocks, differentiably (out= is not)
+        scale = 1.0 if weights is None else weights[:, 0].unsqueeze(-1).to(left.dtype)
+        halves = (scale * left_rows.expand(-1, num_hypotheses, -1, -1, -1), scale * warped)
+        return torch.cat(halves, dim=-1).permute(0, 4, 1, 2, 3)
     out = torch.empty(
         batch, 2 * channels, num_hypotheses, height, width, dtype=left.dtype, device=left.device,
         memory_format=torch.channels_last_3d,
     )
     blocks = out.permute(0, 2, 3, 4, 1)  # [B, K, H, W, 2C], contiguous
-    left_rows = left.permute(0, 2, 3, 1).unsqueeze(1)  # [B, 1, H, W, C]
-    warped = right_rows[index_b, index_h, columns]  # [B, K, H, W, C]
     if weights is None:
         blocks[..., :channels].copy_(left_rows.expand(-1, num_hypotheses, -1, -1, -1))
         blocks[..., channels:].copy_(warped)
