@@ -6,6 +6,7 @@ import torch
 
 from acvstereo.modules import volumes
 from acvstereo.modules.chunking import row_chunks
+from acvstereo.modules.layout import is_channels_last
 from acvstereo.modules.volumes import (
     concat_volume,
     groupwise_correlation_volume,
@@ -128,3 +129,12 @@ def test_fast_path_correlation_is_the_loop_as_matrix_products(width, num_disp, l
 def test_fast_path_correlation_has_gradients():
     left, right = (t.double().requires_grad_() for t in _features(channels=4, height=2, width=9, batch=1))
     assert torch.autograd.gradcheck(lambda a, b: volumes._groupwise_tiled_matmul(a, b, 5, 2), (left, right))
+
+
+def test_is_channels_last_tells_the_fast_path_layouts():
+    image, volume = torch.randn(1, 3, 4, 5), torch.randn(1, 3, 2, 4, 5)
+    assert not is_channels_last(image) and not is_channels_last(volume)
+    assert is_channels_last(image.contiguous(memory_format=torch.channels_last))
+    assert is_channels_last(volume.contiguous(memory_format=torch.channels_last_3d))
+    assert not is_channels_last(torch.randn(1, 1, 4, 5).contiguous(memory_format=torch.channels_last))  # both
+    assert not is_channels_last(torch.randn(3, 4))

@@ -15,6 +15,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from .layout import is_channels_last
+
 __all__ = ["warp_right_features", "compact_concat_volume"]
 
 
@@ -42,16 +44,12 @@ def compact_concat_volume(
     before concatenating gives the same numbers without materialising the unweighted volume.
     ``weights=None`` leaves the volume unfiltered (the paper's cascade cost volume).
     """
-    if _channels_last(left) and _integral(hypotheses):
+    if is_channels_last(left) and _integral(hypotheses):
         return _channels_last_compact_volume(left, right, hypotheses.long(), weights)
     warped = warp_right_features(right, hypotheses)
     if weights is None:
         return torch.cat((left.unsqueeze(2).expand(-1, -1, hypotheses.shape[1], -1, -1), warped), dim=1)
     return torch.cat((weights * left.unsqueeze(2), weights * warped), dim=1)
-
-
-def _channels_last(features: torch.Tensor) -> bool:
-    return features.is_contiguous(memory_format=torch.channels_last) and not features.is_contiguous()
 
 
 def _integral(hypotheses: torch.Tensor) -> bool:

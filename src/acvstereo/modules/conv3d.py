@@ -29,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .layout import is_channels_last
+
 __all__ = ["Conv3d", "conv_add_relu", "stock_uses_slow_conv3d"]
 
 
@@ -65,9 +67,7 @@ def _channels_last_route_allowed(x: torch.Tensor) -> bool:
         return False
     if torch.compiler.is_compiling() or torch.compiler.is_exporting():
         return False
-    return x.device.type == "cpu" and x.dim() == 5 and x.is_contiguous(memory_format=torch.channels_last_3d) and (
-        not x.is_contiguous()
-    )
+    return x.device.type == "cpu" and x.dim() == 5 and is_channels_last(x)
 
 
 def _onednn_enabled() -> bool:
@@ -76,9 +76,7 @@ def _onednn_enabled() -> bool:
 
 def _in_channels_last_layout(x: torch.Tensor) -> bool:
     """A ``channels_last_3d`` input: the model was prepared for oneDNN's layout (``fp32-fast``)."""
-    return (
-        x.is_contiguous(memory_format=torch.channels_last_3d) and not x.is_contiguous() and _onednn_enabled()
-    )
+    return is_channels_last(x) and _onednn_enabled()
 
 
 def stock_uses_slow_conv3d(x: torch.Tensor, conv: nn.Conv3d) -> bool:

@@ -17,6 +17,7 @@ from torch import nn
 
 from ..precision import full_precision
 from .conv3d import Conv3d
+from .layout import is_channels_last
 from .volumes import shifted_right_view
 
 __all__ = [
@@ -81,7 +82,7 @@ def attention_concat_volume(
     float32; the product is in the features' dtype (bf16 under autocast).
     """
     attention = _attention_weights(logits).to(left.dtype)
-    if not torch.is_grad_enabled() and _channels_last(left):
+    if not torch.is_grad_enabled() and is_channels_last(left):
         return _channels_last_attention_concat(attention, left, right, num_disp)
     halves = (left.unsqueeze(2), shifted_right_view(right, num_disp).permute(0, 1, 4, 2, 3))
     if torch.is_grad_enabled():  # out= is not differentiable
@@ -90,10 +91,6 @@ def attention_concat_volume(
     for half, target in zip(halves, out.chunk(2, dim=1)):
         torch.mul(attention, half, out=target)
     return out
-
-
-def _channels_last(features: torch.Tensor) -> bool:
-    return features.is_contiguous(memory_format=torch.channels_last) and not features.is_contiguous()
 
 
 def _channels_last_attention_concat(

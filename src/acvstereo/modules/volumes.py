@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from .chunking import row_chunks
+from .layout import is_channels_last
 
 __all__ = [
     "shifted_right_view",
@@ -74,9 +75,7 @@ def groupwise_correlation_volume(
 def _is_fast_path(features: torch.Tensor) -> bool:
     """Features of a model prepared for a fast precision: channels-last (``prepare_model``'s layout)
     or reduced precision (autocast). The exact path's features are contiguous float32."""
-    return features.dtype != torch.float32 or (
-        features.is_contiguous(memory_format=torch.channels_last) and not features.is_contiguous()
-    )
+    return features.dtype != torch.float32 or is_channels_last(features)
 
 
 def _tile_width(width: int) -> int:
@@ -109,7 +108,7 @@ def _groupwise_tiled_matmul(left: torch.Tensor, right: torch.Tensor, num_disp: i
         (*strides[:4], strides[4] - strides[5], strides[5]),
         products.storage_offset() + (tile - 1) * strides[5],
     )
-    layout = torch.channels_last_3d if not left.is_contiguous() else torch.contiguous_format
+    layout = torch.channels_last_3d if is_channels_last(left) else torch.contiguous_format
     out = torch.empty(
         batch, num_groups, num_disp, height, padded_width, dtype=products.dtype, device=left.device,
         memory_format=layout,
