@@ -7,6 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from acvstereo.modules import compact_volume
 from acvstereo.modules.compact_volume import compact_concat_volume, warp_right_features
 from acvstereo.modules.f2i import FineToImportantSampler, top_k_indices
 from acvstereo.modules.superpixel import superpixel_upsample
@@ -177,3 +178,15 @@ def test_superpixel_upsampling_with_centre_weights_is_nearest():
     weights[:, 4] = 1.0
     expected = F.interpolate(low, scale_factor=4, mode="nearest").squeeze(1)
     torch.testing.assert_close(superpixel_upsample(low, weights), expected)
+
+
+@pytest.mark.parametrize("weighted", [True, False])
+def test_inference_compact_volume_is_built_in_place_with_the_same_numbers(monkeypatch, weighted):
+    monkeypatch.setattr(compact_volume, "_HYPOTHESES_PER_CHUNK", 3)  # 10 hypotheses: a short last chunk
+    generator = torch.Generator().manual_seed(0)
+    left, right = torch.randn(2, 4, 5, 12, generator=generator), torch.randn(2, 4, 5, 12, generator=generator)
+    hypotheses = 8 * torch.rand(2, 10, 5, 12, generator=generator)  # fractional: the sampling path
+    weights = torch.rand(2, 1, 10, 5, 12, generator=generator) if weighted else None
+    expected = compact_concat_volume(left, right, hypotheses, weights)  # recording gradients: cat path
+    with torch.no_grad():
+        assert torch.equal(compact_concat_volume(left, right, hypotheses, weights), expected)
