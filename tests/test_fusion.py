@@ -7,12 +7,14 @@ import copy
 
 import pytest
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from acvstereo import create_model
-from acvstereo.fusion import fold_batchnorm, foldable_pairs, fuse_conv_relu
+from acvstereo.fusion import fold_batchnorm, foldable_pairs, fuse_conv_activation
 from acvstereo.modules.basic_conv import BasicConv
-from acvstereo.modules.conv3d import Conv3d, conv_add_relu
+from acvstereo.modules.fused_conv import FusedConvActivation, conv_add_relu
+from acvstereo.modules.conv3d import Conv3d
 from acvstereo.modules.conv_bn import convbn_3d
 from acvstereo.modules.hourglass import Hourglass
 from acvstereo.precision import prepare_model
@@ -94,7 +96,8 @@ def test_fused_relu_and_skip_connections_keep_the_hourglass(dtype):
     hourglass = _randomised_norms(Hourglass(8, num_heads=2, block=(2, 2, 2)))
     fused = copy.deepcopy(hourglass)
     fold_batchnorm(fused)
-    assert fuse_conv_relu(fused) == 4 and fused.conv1[0][0].fused_relu and isinstance(fused.conv1[1], nn.Identity)
+    assert fuse_conv_activation(fused) == 4
+    assert isinstance(fused.conv1[0][0], FusedConvActivation) and isinstance(fused.conv1[1], nn.Identity)
     fold_batchnorm(hourglass)
     prepare_model(hourglass.train(), "fp32-fast").eval()  # in train mode: the channels-last hooks only
     prepare_model(fused, "fp32-fast")
@@ -103,6 +106,32 @@ def test_fused_relu_and_skip_connections_keep_the_hourglass(dtype):
         expected, actual = hourglass(volume), fused(volume)
     tolerance = 1e-5 if dtype == torch.float32 else 5e-2
     torch.testing.assert_close(actual.float(), expected.float(), rtol=tolerance, atol=tolerance)
+
+
+@pytest.mark.parametrize("activation", ["relu", "leaky_relu", "relu6"])
+@pytest.mark.parametrize("dims", [2, 3])
+def test_fused_conv_activation_is_conv_then_activation(activation, dims):
+    torch.manual_seed(0)
+    conv = nn.Conv2d(4, 6, 3, padding=1) if dims == 2 else Conv3d(4, 6, 3, padding=1)
+    layout = torch.channels_last if dims == 2 else torch.channels_last_3d
+    conv.weight.data = 3 * conv.weight.data.contiguous(memory_format=layout)  # outputs beyond 6: relu6 clips
+    x = torch.randn(1, 4, *([5] * (dims - 2)), 7, 9).contiguous(memory_format=layout)
+    plain = {"relu": torch.relu, "leaky_relu": lambda y: F.leaky_relu(y, 0.01), "relu6": lambda y: F.hardtanh(y, 0, 6)}
+    expected = plain[activation](conv(x))
+    with torch.no_grad():
+        fused = FusedConvActivation(conv, activation)(x)
+    torch.testing.assert_close(fused, expected, rtol=1e-5, atol=1e-5)
+    recorded = FusedConvActivation(conv, activation)(x.contiguous().requires_grad_())  # not fusable: plain
+    torch.testing.assert_close(recorded, expected, rtol=1e-5, atol=1e-5)
+    assert recorded.requires_grad
+
+
+def test_prepared_fast_models_fuse_their_activations():
+    torch.manual_seed(0)
+    model = prepare_model(create_model("fast_acvnet").eval(), "bf16")
+    fused = [m.activation for m in model.modules() if isinstance(m, FusedConvActivation)]
+    assert {"relu6", "leaky_relu"} <= set(fused)
+    assert not any(isinstance(m, nn.ReLU6) for m in model.feature.modules())  # every ReLU6 joined its conv
 
 
 def test_conv_add_relu_is_the_plain_expression_off_the_fast_path():
@@ -114,11 +143,3 @@ def test_conv_add_relu_is_the_plain_expression_off_the_fast_path():
     fold_batchnorm(block)
     fast = conv_add_relu(block, x.contiguous(memory_format=torch.channels_last_3d), other)
     torch.testing.assert_close(fast, expected, rtol=1e-5, atol=1e-5)
-
-
-def test_fused_relu_conv_still_applies_relu_where_onednn_cannot():
-    conv = Conv3d(3, 4, 3, padding=1)
-    conv.fused_relu = True
-    x = torch.randn(1, 3, 4, 5, 6, requires_grad=True)  # standard layout, recording gradients
-    out = conv(x)
-    assert out.min() >= 0 and out.requires_grad

@@ -1,5 +1,5 @@
 """Inference-only rewrites of the fast precisions: BatchNorm folded into the convolution that feeds
-it, then a ReLU that follows a 3D convolution fused into it.
+it, then the activation after a convolution fused into it.
 
 In eval mode ``BN(conv(x)) = conv'(x)`` with ``conv'`` the same convolution, its output channels
 scaled by ``gamma / sqrt(var + eps)`` and a bias ``beta - mean * gamma / sqrt(var + eps)`` (plus the
@@ -14,20 +14,25 @@ module with as many channels (``nn.Sequential(conv, bn)``, ``BasicConv``'s ``con
 BatchNorm becomes its activation (timm's ``BatchNormAct2d``) or an identity. The tests compare every
 registered model with and without folding.
 
-After folding, a ``nn.ReLU`` that directly follows a :class:`~acvstereo.modules.conv3d.Conv3d` in an
-``nn.Sequential`` (``convbn_3d`` + ReLU, the hourglasses' and heads' blocks) is applied by that
-convolution (``Conv3d.fused_relu``: oneDNN's kernel with the ReLU as a post-op on channels-last
-inputs, 99 → 84 ms over ACVNet's ``[1, 32, 48, 96, 312]`` volume in bf16; a separate ReLU anywhere
-else).
+After folding, an activation applied straight to a convolution's output joins it in one
+:class:`~acvstereo.modules.fused_conv.FusedConvActivation` (oneDNN's kernel with the activation as a
+post-op on channels-last inputs: 99 → 84 ms for a 3x3x3 conv + ReLU over ACVNet's
+``[1, 32, 48, 96, 312]`` volume in bf16): ``convbn`` + ReLU in the hourglasses and heads, MobileNetV2's
+conv + BN + ReLU6, ``BasicConv``'s conv + BN + LeakyReLU.
 """
 from __future__ import annotations
 
 import torch
 from torch import nn
 
+from .modules.basic_conv import BasicConv
 from .modules.conv3d import Conv3d
+from .modules.fused_conv import FusedConvActivation
 
-__all__ = ["foldable_pairs", "fold_batchnorm", "fuse_conv_relu"]
+__all__ = ["foldable_pairs", "fold_batchnorm", "fuse_conv_activation"]
+
+# Convolutions a FusedConvActivation runs (not transposed ones: no fused kernel for those here).
+_PLAIN_CONVS = (nn.Conv2d, Conv3d)
 
 _CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
@@ -56,11 +61,15 @@ def _fold_pair(conv: nn.Module, norm: nn.Module) -> None:
     conv.bias = nn.Parameter(bias.to(conv.weight.dtype), requires_grad=False)
 
 
+class _FoldedNormActivation(nn.Sequential):
+    """What is left of a folded BatchNorm with a built-in activation (timm's ``BatchNormAct2d``)."""
+
+
 def _replacement(norm: nn.Module) -> nn.Module:
     """What is left of a folded BatchNorm: timm's ``BatchNormAct2d`` keeps its drop and activation."""
     act, drop = getattr(norm, "act", None), getattr(norm, "drop", None)
     rest = [m for m in (drop, act) if m is not None and not isinstance(m, nn.Identity)]
-    return nn.Sequential(*rest) if rest else nn.Identity()
+    return _FoldedNormActivation(*rest) if rest else nn.Identity()
 
 
 def foldable_pairs(model: nn.Module) -> list[tuple[nn.Module, str, nn.Module, nn.Module]]:
@@ -88,26 +97,58 @@ def fold_batchnorm(model: nn.Module) -> int:
     return len(pairs)
 
 
-def _final_conv3d(module: nn.Module) -> Conv3d | None:
-    """The Conv3d whose output ``module`` returns: itself, or a folded ``convbn_3d`` (conv, Identity)."""
-    if isinstance(module, Conv3d):
-        return module
-    if isinstance(module, nn.Sequential) and len(module) == 2 and isinstance(module[1], nn.Identity):
-        return module[0] if isinstance(module[0], Conv3d) else None
+def _activation_name(module: nn.Module) -> str | None:
+    """The :data:`~acvstereo.modules.fused_conv.ACTIVATIONS` name of an activation module, if any."""
+    if isinstance(module, _FoldedNormActivation):
+        module = module[0]
+    if type(module) is nn.ReLU:
+        return "relu"
+    if type(module) is nn.ReLU6:
+        return "relu6"
+    if type(module) is nn.LeakyReLU and module.negative_slope == 0.01:
+        return "leaky_relu"
     return None
 
 
-def fuse_conv_relu(model: nn.Module) -> int:
-    """Let every Conv3d followed by a ``nn.ReLU`` in an ``nn.Sequential`` apply it (in place; run
-    after :func:`fold_batchnorm`). Returns how many were fused."""
+def _conv_slot(module: nn.Module) -> tuple[nn.Module, str] | None:
+    """Where the convolution whose output ``module`` returns lives: ``module`` itself (its parent's
+    slot, ``None`` here) or slot ``"0"`` of a folded ``convbn`` (conv, Identity)."""
+    if isinstance(module, nn.Sequential) and len(module) == 2 and isinstance(module[1], nn.Identity):
+        return (module, "0") if type(module[0]) in _PLAIN_CONVS else None
+    return None
+
+
+def fuse_conv_activation(model: nn.Module) -> int:
+    """Put every convolution and the activation applied straight to its output into one
+    :class:`~acvstereo.modules.fused_conv.FusedConvActivation` (in place; after :func:`fold_batchnorm`).
+
+    Pairs: a convolution (or folded ``convbn``) and an activation module after it in an
+    ``nn.Sequential``; a convolution and what is left of the BatchNorm-with-activation folded into it
+    (timm's blocks); a ``BasicConv``'s convolution and its LeakyReLU. Returns how many were fused.
+    """
     fused = 0
     for parent in list(model.modules()):
-        if not isinstance(parent, nn.Sequential):
+        if isinstance(parent, BasicConv):
+            fused += _fuse_basic_conv(parent)
             continue
-        for index in range(len(parent) - 1):
-            conv = _final_conv3d(parent[index])
-            if conv is not None and not conv.fused_relu and isinstance(parent[index + 1], nn.ReLU):
-                conv.fused_relu = True
-                parent[index + 1] = nn.Identity()
+        children = list(parent.named_children())
+        for (name, first), (second_name, second) in zip(children, children[1:]):
+            activation = _activation_name(second)
+            if activation is None or not (isinstance(parent, nn.Sequential) or isinstance(second, _FoldedNormActivation)):
+                continue
+            slot = (parent, name) if type(first) in _PLAIN_CONVS else _conv_slot(first)
+            if slot is not None:
+                owner, conv_name = slot
+                setattr(owner, conv_name, FusedConvActivation(getattr(owner, conv_name), activation))
+                setattr(parent, second_name, nn.Identity())
                 fused += 1
     return fused
+
+
+def _fuse_basic_conv(block: BasicConv) -> int:
+    applies_norm = block.use_bn and not isinstance(block.bn, nn.Identity)
+    if not block.relu or applies_norm or type(block.conv) not in _PLAIN_CONVS:
+        return 0
+    block.conv = FusedConvActivation(block.conv, "leaky_relu")
+    block.relu = False
+    return 1

@@ -22,7 +22,7 @@ from typing import Any, Callable, TypeVar
 import torch
 from torch import nn
 
-from .fusion import fold_batchnorm, fuse_conv_relu
+from .fusion import fold_batchnorm, fuse_conv_activation
 
 __all__ = [
     "PRECISIONS",
@@ -118,7 +118,7 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     (oneDNN's blocked kernels are faster in that layout: measured on fp32-fast, 1.37x from the 3D
     convolutions and 1.16x more from the 2D ones on Fast-ACVNet at 384x1248; bf16's several times);
     exact ``fp32`` is untouched. A model in eval mode also gets its BatchNorms folded into the
-    convolutions before them and the ReLUs after its 3D convolutions fused into them
+    convolutions before them and the activations after its convolutions fused into them
     (:mod:`acvstereo.fusion`): prepared that way it is for inference only. Strided depthwise 2D
     convolutions run in fp32 while they record gradients under CPU bf16 autocast (training).
     """
@@ -127,7 +127,7 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
         return model
     if not model.training:
         fold_batchnorm(model)
-        fuse_conv_relu(model)
+        fuse_conv_activation(model)
     for module in model.modules():
         if isinstance(module, _CONVS):
             module.weight.data = _channels_last(module.weight.data)

@@ -31,12 +31,10 @@ from torch import nn
 
 from .layout import is_channels_last
 
-__all__ = ["Conv3d", "conv_add_relu", "stock_uses_slow_conv3d"]
+__all__ = ["Conv3d", "channels_last_route_allowed", "onednn_enabled", "stock_uses_slow_conv3d"]
 
 
 _MIN_CHUNK_COLUMNS = 8192
-# oneDNN's fused convolution kernels (what inductor uses on CPU), where this build has them.
-_FUSED_KERNELS = hasattr(torch.ops.mkldnn, "_convolution_pointwise")
 
 
 def _depth_groups(depth: int, plane: int) -> list[tuple[int, int]]:
@@ -60,23 +58,23 @@ def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
     return not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
 
 
-def _channels_last_route_allowed(x: torch.Tensor) -> bool:
-    """A ``channels_last_3d`` CPU input outside export, scripting and compilation (any dtype,
-    autocast and gradients included: the route is views and a stock 2D convolution)."""
+def channels_last_route_allowed(x: torch.Tensor) -> bool:
+    """A channels-last (2D or 3D) CPU input outside export, scripting and compilation: the fast
+    precisions' layout, where the routes here and ``modules.fused_conv`` apply (any dtype)."""
     if torch.jit.is_scripting() or torch.jit.is_tracing():
         return False
     if torch.compiler.is_compiling() or torch.compiler.is_exporting():
         return False
-    return x.device.type == "cpu" and x.dim() == 5 and is_channels_last(x)
+    return x.device.type == "cpu" and is_channels_last(x)
 
 
-def _onednn_enabled() -> bool:
+def onednn_enabled() -> bool:
     return torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
 
 
 def _in_channels_last_layout(x: torch.Tensor) -> bool:
     """A ``channels_last_3d`` input: the model was prepared for oneDNN's layout (``fp32-fast``)."""
-    return is_channels_last(x) and _onednn_enabled()
+    return is_channels_last(x) and onednn_enabled()
 
 
 def stock_uses_slow_conv3d(x: torch.Tensor, conv: nn.Conv3d) -> bool:
@@ -86,7 +84,7 @@ def stock_uses_slow_conv3d(x: torch.Tensor, conv: nn.Conv3d) -> bool:
     """
     if conv.groups != 1 or any(d != 1 for d in conv.dilation) or x.shape[0] != 1:
         return False
-    if not _onednn_enabled():
+    if not onednn_enabled():
         return True
     kernel_h, kernel_w = conv.kernel_size[1:]
     pointwise_single_thread = (
@@ -100,32 +98,8 @@ class Conv3d(nn.Conv3d):
     """``nn.Conv3d`` with the same parameters, state-dict keys and numbers, faster at CPU inference
     (channels-last inputs: oneDNN's numbers, always)."""
 
-    # Set by acvstereo.fusion.fuse_conv_relu (fast precisions): this convolution applies the ReLU
-    # that followed it, in oneDNN's kernel where it can (one pass over the output fewer).
-    fused_relu = False
-
     def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-        if not self.fused_relu:
-            return self._plain_conv_forward(x, weight, bias)
-        if not self._is_per_plane() and self._onednn_fusable(x):
-            return torch.ops.mkldnn._convolution_pointwise(x, *self._onednn_arguments(x, weight, bias), "relu", [], "")
-        return F.relu(self._plain_conv_forward(x, weight, bias), inplace=True)
-
-    def _onednn_fusable(self, x: torch.Tensor) -> bool:
-        return (
-            _FUSED_KERNELS and self.padding_mode == "zeros"
-            and not isinstance(self.padding, str) and x.dtype in (torch.float32, torch.bfloat16)
-            and _channels_last_route_allowed(x) and _onednn_enabled()
-            and not (torch.is_grad_enabled() and (x.requires_grad or self.weight.requires_grad))
-        )
-
-    def _onednn_arguments(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> tuple:
-        """Weights in the input's dtype (these kernels are outside autocast), then the geometry."""
-        bias = None if bias is None else bias.to(x.dtype)
-        return (weight.to(x.dtype), bias, list(self.padding), list(self.stride), list(self.dilation), self.groups)
-
-    def _plain_conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-        if self._is_per_plane() and _channels_last_route_allowed(x):
+        if self._is_per_plane() and channels_last_route_allowed(x):
             return self._per_plane(x, weight, bias)
         routable = (
             self.padding_mode == "zeros" and not isinstance(self.padding, str)
@@ -217,18 +191,3 @@ class Conv3d(nn.Conv3d):
         )
         return out.reshape(batch, channels, depth, *out.shape[-2:])
 
-
-def conv_add_relu(block: nn.Module, x: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
-    """``relu(other + block(x))`` for a ``convbn_3d`` ``block`` (a Conv3d and its BatchNorm).
-
-    Once the BatchNorm is folded (``acvstereo.fusion``, the fast precisions), oneDNN computes the
-    convolution, the sum and the ReLU in one kernel on ``channels_last_3d`` inputs (the hourglass
-    skip connections of ACVNet: 104 → 34 ms each over ``[1, 32, 48, 96, 312]`` in bf16); anywhere
-    else it is the plain expression, evaluated in that order.
-    """
-    conv, norm = block[0], block[1]
-    if isinstance(conv, Conv3d) and isinstance(norm, nn.Identity) and not conv.fused_relu and conv._onednn_fusable(x):
-        other = other.to(x.dtype).contiguous(memory_format=torch.channels_last_3d)
-        arguments = conv._onednn_arguments(x, conv.weight, conv.bias)
-        return torch.ops.mkldnn._convolution_pointwise.binary(x, other, *arguments, "add", None, "relu", [], "")
-    return F.relu(other + block(x), inplace=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .conv3d import conv_add_relu
+from .fused_conv import conv_add_relu
 from .conv_bn import convbn_3d, deconvbn_3d
 from .window_attention import WindowAttention3d
 
