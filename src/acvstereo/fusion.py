@@ -29,17 +29,18 @@ from .modules.basic_conv import BasicConv
 from .modules.conv3d import Conv3d
 from .modules.fused_conv import FusedConvActivation
 
-__all__ = ["foldable_pairs", "fold_batchnorm", "fuse_conv_activation"]
+__all__ = ["CONVOLUTION_TYPES", "foldable_pairs", "fold_batchnorm", "fuse_conv_activation"]
 
 # Convolutions a FusedConvActivation runs (not transposed ones: no fused kernel for those here).
 _PLAIN_CONVS = (nn.Conv2d, Conv3d)
 
-_CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
+# Every (transposed) 2D / 3D convolution type: what the fast precisions prepare and fold into.
+CONVOLUTION_TYPES = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
 
 
 def _foldable(conv: nn.Module, norm: nn.Module) -> bool:
-    if not isinstance(conv, _CONVS) or not isinstance(norm, _NORMS) or norm.training:
+    if not isinstance(conv, CONVOLUTION_TYPES) or not isinstance(norm, _NORMS) or norm.training:
         return False
     if norm.running_mean is None or conv.out_channels != norm.num_features:
         return False
@@ -111,8 +112,8 @@ def _activation_name(module: nn.Module) -> str | None:
 
 
 def _conv_slot(module: nn.Module) -> tuple[nn.Module, str] | None:
-    """Where the convolution whose output ``module`` returns lives: ``module`` itself (its parent's
-    slot, ``None`` here) or slot ``"0"`` of a folded ``convbn`` (conv, Identity)."""
+    """``(module, "0")`` for a folded ``convbn`` (conv, Identity), whose output is its convolution's;
+    else ``None``."""
     if isinstance(module, nn.Sequential) and len(module) == 2 and isinstance(module[1], nn.Identity):
         return (module, "0") if type(module[0]) in _PLAIN_CONVS else None
     return None

@@ -22,7 +22,7 @@ from typing import Any, Callable, TypeVar
 import torch
 from torch import nn
 
-from .fusion import fold_batchnorm, fuse_conv_activation
+from .fusion import CONVOLUTION_TYPES, fold_batchnorm, fuse_conv_activation
 
 __all__ = [
     "PRECISIONS",
@@ -39,7 +39,6 @@ PRECISIONS: dict[str, torch.dtype | None] = {
     "fp32": None, "fp32-fast": None, "bf16": torch.bfloat16, "fp16": torch.float16,
 }
 _CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
-_CONVS = (nn.Conv2d, nn.ConvTranspose2d, nn.Conv3d, nn.ConvTranspose3d)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -129,7 +128,7 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
         fold_batchnorm(model)
         fuse_conv_activation(model)
     for module in model.modules():
-        if isinstance(module, _CONVS):
+        if isinstance(module, CONVOLUTION_TYPES):
             module.weight.data = _channels_last(module.weight.data)
             module.register_forward_pre_hook(_channels_last_input)
         if _is_strided_depthwise(module):
@@ -147,8 +146,9 @@ def _is_strided_depthwise(module: nn.Module) -> bool:
 def _fp32_while_training_on_cpu(self: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
     """A strided depthwise Conv2d's forward: in fp32 when it records gradients under CPU bf16
     autocast. oneDNN's bf16 backward of these is slow (MobileNetV2's stride-2 3x3 over
-    ``[2, 96, 128, 256]``: 41 ms fp32 + casts 15 ms); a Fast-ACVNet training step at batch 2,
-    256x512 on 2 AMX cores takes 1.07 → 0.99 s. Anywhere else it is the plain forward."""
+    ``[2, 96, 128, 256]``, forward + backward: 41 ms in bf16, 15 ms in fp32 with the casts); a
+    Fast-ACVNet training step at batch 2, 256x512 on 2 AMX cores takes 1.07 → 0.99 s. Anywhere else
+    it is the plain forward."""
     if not (torch.is_grad_enabled() and torch.is_autocast_enabled("cpu") and x.device.type == "cpu"):
         return nn.Conv2d.forward(self, x)
     with torch.autocast("cpu", enabled=False):

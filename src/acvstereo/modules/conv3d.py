@@ -19,8 +19,8 @@ PyTorch's dispatch costs most of the Fast-ACVNet forward on a CPU at batch 1, in
   In ``channels_last_3d`` any (1, k, k) Conv3d is a 2D convolution over the free ``[N·D, C, H, W]``
   channels-last view of its depth planes (every dtype, training too): 6× faster dilated.
 
-Only inference takes these routes: anything recording gradients keeps the stock path, and so do
-export, scripting and compilation (the graph then holds the standard convolution). The tests check
+Apart from that per-plane view, only inference takes these routes: anything recording gradients
+keeps the stock path, and so do export, scripting and compilation (the graph then holds the standard convolution). The tests check
 bit-identity with ``nn.Conv3d`` on both sides of PyTorch's dispatch rule (``tests/test_conv3d.py``).
 """
 from __future__ import annotations
@@ -190,4 +190,3 @@ class Conv3d(nn.Conv3d):
             channels * depth,
         )
         return out.reshape(batch, channels, depth, *out.shape[-2:])
-

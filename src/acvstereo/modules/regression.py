@@ -6,9 +6,10 @@ volume: trilinear interpolation is separable, so the low-resolution costs are in
 once, then along H and D one chunk of output rows at a time, each chunk softmaxed and regressed.
 Per output element the arithmetic is ``F.interpolate``'s (W, then H, then D linear blends). Along W
 and D the blend is one matrix product (the interpolation matrix has two taps per row; the other
-products are exact zeros; 5x faster than gathering the taps along W), and the softmax and soft-argmin share one ``exp`` pass:
-``sum_d d e_d / sum_d e_d`` with ``e = exp(v - max v)``, both sums one more product. That is 5 passes
-over the full-resolution chunk instead of ~15 (ACVNet at 384x1248: 192 x 479k values).
+products are exact zeros; along W 5x faster than gathering the taps), and the softmax and the
+soft-argmin share one ``exp`` pass: ``sum_d d e_d / sum_d e_d`` with ``e = exp(v - max v)``, both
+sums one more product. That is 5 passes over the full-resolution chunk instead of ~15 (ACVNet at
+384x1248: 192 x 479k values).
 """
 from __future__ import annotations
 
