@@ -190,3 +190,20 @@ def test_inference_compact_volume_is_built_in_place_with_the_same_numbers(monkey
     expected = compact_concat_volume(left, right, hypotheses, weights)  # recording gradients: cat path
     with torch.no_grad():
         assert torch.equal(compact_concat_volume(left, right, hypotheses, weights), expected)
+
+
+def test_channels_last_compact_volume_gradients_are_the_sampled_ones():
+    generator = torch.Generator().manual_seed(0)
+    left, right = torch.randn(2, 4, 3, 10, generator=generator), torch.randn(2, 4, 3, 10, generator=generator)
+    hypotheses = torch.randint(0, 12, (2, 5, 3, 10), generator=generator).sort(1).values.float()
+    weights = torch.rand(2, 1, 5, 3, 10, generator=generator)
+    upstream = torch.randn(2, 8, 5, 3, 10, generator=generator)
+    grads = []
+    for layout in (torch.contiguous_format, torch.channels_last):
+        inputs = [left.contiguous(memory_format=layout).requires_grad_(), right.contiguous(memory_format=layout).requires_grad_(),
+                  weights.clone().requires_grad_()]
+        volume = compact_concat_volume(inputs[0], inputs[1], hypotheses, inputs[2])
+        assert volume.is_contiguous(memory_format=torch.channels_last_3d) == (layout == torch.channels_last)
+        grads.append(torch.autograd.grad(volume, inputs, upstream))
+    for sampled, selected in zip(*grads):
+        torch.testing.assert_close(selected, sampled, atol=1e-4, rtol=1e-4)

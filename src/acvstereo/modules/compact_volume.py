@@ -57,14 +57,13 @@ def compact_concat_volume(
     return torch.cat((weights * left.unsqueeze(2), weights * warped), dim=1)
 
 
-
 def _compact_volume_in_place(
     left: torch.Tensor, right: torch.Tensor, hypotheses: torch.Tensor, weights: torch.Tensor | None
 ) -> torch.Tensor:
     """The same numbers written into the output as they are made (inference): the right features
     are sampled ``_HYPOTHESES_PER_CHUNK`` hypotheses at a time, so neither the two weighted halves
-    nor the whole warped volume exist beside the result (Fast-ACVNet at 384x1248, fp32: peak
-    memory at this step 327 → 220 MB above what the earlier stages keep)."""
+    nor the whole warped volume exist beside the result (Fast-ACVNet at 384x1248, fp32: the
+    forward's peak tensor memory 327 → 281 MB)."""
     channels, num_hypotheses = left.shape[1], hypotheses.shape[1]
     out = left.new_empty(left.shape[0], 2 * channels, num_hypotheses, *left.shape[2:])
     left_half, right_half = out[:, :channels], out[:, channels:]
@@ -80,6 +79,7 @@ def _compact_volume_in_place(
         else:
             torch.mul(weights[:, :, chunk], warped, out=right_half[:, :, chunk])
     return out
+
 
 def _integral(hypotheses: torch.Tensor) -> bool:
     return bool(torch.equal(hypotheses, hypotheses.round()))
@@ -100,17 +100,9 @@ def _channels_last_compact_volume(
     # index_select per image: 2.4x faster than advanced indexing (forward + backward), 4x than gather
     warped = torch.stack([right_rows[b].index_select(0, positions[b]) for b in range(batch)])
     warped = warped.view(batch, num_hypotheses, height, width, channels)
-    left_rows = left.permute(0, 2, 3, 1).unsqueeze(1)  # [B, 1, H, W, C]
-    if torch.is_grad_enabled():  # the same blocks, differentiably (out= is not)
-        scale = 1.0 if weights is None else weights[:, 0].unsqueeze(-1).to(left.dtype)
-        halves = (scale * left_rows.expand(-1, num_hypotheses, -1, -1, -1), scale * warped)
-        return torch.cat(halves, dim=-1).permute(0, 4, 1, 2, 3)
-    out = torch.empty(
-        batch, 2 * channels, num_hypotheses, height, width, dtype=left.dtype, device=left.device,
-        memory_format=torch.channels_last_3d,
-    )
-    blocks = out.permute(0, 2, 3, 4, 1)  # [B, K, H, W, 2C], contiguous
-    torch.cat((left_rows.expand(-1, num_hypotheses, -1, -1, -1), warped), dim=-1, out=blocks)
+    left_rows = left.permute(0, 2, 3, 1).unsqueeze(1).expand(-1, num_hypotheses, -1, -1, -1)
+    blocks = torch.cat((left_rows, warped), dim=-1)  # [B, K, H, W, 2C]: channels_last_3d once permuted
     if weights is not None:  # one product over whole 2C rows: 2.4x faster than one per half
-        blocks.mul_(weights[:, 0].unsqueeze(-1).to(left.dtype))
-    return out
+        scale = weights[:, 0].unsqueeze(-1).to(left.dtype)  # [B, K, H, W, 1]
+        blocks = blocks * scale if torch.is_grad_enabled() else blocks.mul_(scale)
+    return blocks.permute(0, 4, 1, 2, 3)
