@@ -25,7 +25,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .modules.basic_conv import BasicConv
+from .modules.basic_conv import LEAKY_SLOPE, BasicConv
 from .modules.conv3d import Conv3d
 from .modules.fused_conv import FusedConvActivation
 
@@ -37,6 +37,7 @@ _PLAIN_CONVS = (nn.Conv2d, Conv3d)
 # Every (transposed) 2D / 3D convolution type: what the fast precisions prepare and fold into.
 CONVOLUTION_TYPES = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
+_TRANSPOSED = (nn.ConvTranspose2d, nn.ConvTranspose3d)  # weights [in, out / groups, ...]
 
 
 def _foldable(conv: nn.Module, norm: nn.Module) -> bool:
@@ -44,8 +45,7 @@ def _foldable(conv: nn.Module, norm: nn.Module) -> bool:
         return False
     if norm.running_mean is None or conv.out_channels != norm.num_features:
         return False
-    transposed = isinstance(conv, (nn.ConvTranspose2d, nn.ConvTranspose3d))
-    return not (transposed and conv.groups != 1)
+    return not (isinstance(conv, _TRANSPOSED) and conv.groups != 1)
 
 
 @torch.no_grad()
@@ -54,7 +54,7 @@ def _fold_pair(conv: nn.Module, norm: nn.Module) -> None:
         norm.running_var + norm.eps
     )
     shift = -norm.running_mean * scale + (norm.bias if norm.affine else 0.0)
-    channel_dim = 1 if isinstance(conv, (nn.ConvTranspose2d, nn.ConvTranspose3d)) else 0
+    channel_dim = 1 if isinstance(conv, _TRANSPOSED) else 0
     shape = [1] * conv.weight.dim()
     shape[channel_dim] = -1
     conv.weight.mul_(scale.view(shape))
@@ -106,7 +106,7 @@ def _activation_name(module: nn.Module) -> str | None:
         return "relu"
     if type(module) is nn.ReLU6:
         return "relu6"
-    if type(module) is nn.LeakyReLU and module.negative_slope == 0.01:
+    if type(module) is nn.LeakyReLU and module.negative_slope == LEAKY_SLOPE:
         return "leaky_relu"
     return None
 

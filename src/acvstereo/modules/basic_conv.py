@@ -11,9 +11,9 @@ from torch import nn
 
 from .conv3d import Conv3d
 
-__all__ = ["BasicConv", "Conv2x"]
+__all__ = ["LEAKY_SLOPE", "BasicConv", "Conv2x"]
 
-_LEAKY_SLOPE = 0.01  # nn.LeakyReLU's default, as released
+LEAKY_SLOPE = 0.01  # nn.LeakyReLU's default, as released
 
 
 class BasicConv(nn.Module):
@@ -51,7 +51,7 @@ class BasicConv(nn.Module):
         if self.use_bn:
             x = self.bn(x)
         if self.relu:
-            x = F.leaky_relu(x, _LEAKY_SLOPE)
+            x = F.leaky_relu(x, LEAKY_SLOPE)
         return x
 
 

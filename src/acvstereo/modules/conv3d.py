@@ -175,10 +175,7 @@ class Conv3d(nn.Conv3d):
         return out.view(batch, depth, *out.shape[1:]).permute(0, 2, 1, 3, 4)
 
     def _is_depthwise_planar(self) -> bool:
-        return (
-            self.groups == self.in_channels == self.out_channels
-            and self.kernel_size[0] == 1 and self.stride[0] == 1 and self.padding[0] == 0
-        )
+        return self.groups == self.in_channels == self.out_channels and self._is_per_plane()
 
     def _depthwise_planar(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
         batch, channels, depth, height, width = x.shape

@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .basic_conv import LEAKY_SLOPE
 from .conv3d import Conv3d, channels_last_route_allowed, onednn_enabled
 
 __all__ = ["ACTIVATIONS", "FusedConvActivation", "conv_add_relu"]
@@ -20,7 +21,7 @@ __all__ = ["ACTIVATIONS", "FusedConvActivation", "conv_add_relu"]
 # name -> (the plain function, its oneDNN post-op scalars): the activations the models here use.
 ACTIVATIONS = {
     "relu": (lambda x: F.relu(x, inplace=True), []),
-    "leaky_relu": (lambda x: F.leaky_relu(x, 0.01, inplace=True), [0.01]),  # BasicConv's slope
+    "leaky_relu": (lambda x: F.leaky_relu(x, LEAKY_SLOPE, inplace=True), [LEAKY_SLOPE]),
     "relu6": (lambda x: F.hardtanh(x, 0.0, 6.0, inplace=True), [0.0, 6.0]),
 }
 _KERNELS = hasattr(torch.ops.mkldnn, "_convolution_pointwise")
