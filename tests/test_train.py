@@ -403,12 +403,13 @@ def test_weighted_training_sets_mix_at_their_ratio():
 
 @pytest.mark.parametrize("amp, native, device, expected", [
     ("auto", True, "cpu", ("bf16", True)),
-    ("auto", False, "cpu", ("none", False)),
-    ("none", True, "cpu", ("none", False)),
+    ("auto", False, "cpu", ("none", True)),
+    ("none", True, "cpu", ("none", True)),
+    ("none", True, "cuda", ("none", False)),
     ("bf16", False, "cpu", ("bf16", True)),
     ("auto", False, "cuda", ("bf16", True)),
 ])
-def test_training_precision_is_bf16_channels_last_where_native(monkeypatch, amp, native, device, expected):
+def test_training_precision_is_bf16_where_native_and_channels_last_on_cpu(monkeypatch, amp, native, device, expected):
     monkeypatch.setattr("acvstereo.train.trainer.cpu_supports_bf16", lambda: native)
     chosen, channels_last, note = training_precision(amp, torch.device(device))
     assert (chosen, channels_last) == expected
