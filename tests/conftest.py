@@ -16,6 +16,15 @@ PARITY_MIN_FRACTION = 0.99
 # count, and on the chaotic random-weight noise cases a different order moves outputs past 1e-3 px
 # (fast_acvnet_plus train mode: 8 % of pixels within tolerance at 1 thread, bit-exact at 2).
 REFERENCE_THREADS = 2
+# The fixtures' rule holds with the reduction order of the CPU kernels they were checked on: ATen's
+# and oneDNN's AVX-512 kernels at 2 threads (Sapphire Rapids; the chaotic random-weight cases
+# bit-exact). Other kernels sum in another order and flip Top-K near-ties: on an AVX2-only CPU (AMD
+# EPYC, measured) fast_acvnet's real-crop eval output has 98.4 % of pixels within 1e-3 px and the
+# train-mode noise outputs 8 % (median error 0.01 px). There an output that misses the rule must
+# still meet OTHER_KERNELS_MEDIAN_PX (a wrong layer or weight gives median errors of pixels), and
+# the test is reported as an expected failure with its numbers, never skipped.
+FIXTURE_CPU_CAPABILITY = "AVX512"
+OTHER_KERNELS_MEDIAN_PX = 0.05
 
 
 def reference_root() -> Path:
@@ -47,11 +56,23 @@ def parity_fraction(ours: torch.Tensor, reference: torch.Tensor) -> float:
     return ((ours.float() - reference.float()).abs() <= PARITY_TOLERANCE_PX).float().mean().item()
 
 
+def fixture_kernels() -> bool:
+    """Whether this CPU runs the kernels the fixtures were checked with (see FIXTURE_CPU_CAPABILITY)."""
+    return torch.backends.cpu.get_cpu_capability() == FIXTURE_CPU_CAPABILITY
+
+
 def assert_parity(outputs: list[torch.Tensor], references: list[torch.Tensor], label: str) -> list[float]:
-    """Check the pass rule on every output; return the per-output fractions."""
+    """Check the pass rule on every output; return the per-output fractions. On other kernels an
+    output that misses it must have a median error within OTHER_KERNELS_MEDIAN_PX, and the test
+    then ends as an expected failure."""
     assert len(outputs) == len(references), f"{label}: {len(outputs)} outputs, reference has {len(references)}"
     fractions = [parity_fraction(o, r) for o, r in zip(outputs, references)]
-    assert all(f >= PARITY_MIN_FRACTION for f in fractions), f"{label}: parity fractions {fractions}"
-    return fractions
-
-
+    if all(f >= PARITY_MIN_FRACTION for f in fractions):
+        return fractions
+    assert not fixture_kernels(), f"{label}: parity fractions {fractions}"
+    medians = [(o.float() - r.float()).abs().median().item() for o, r in zip(outputs, references)]
+    assert all(m <= OTHER_KERNELS_MEDIAN_PX for m in medians), \
+        f"{label}: parity fractions {fractions}, median errors {medians} px"
+    pytest.xfail(f"{label} on {torch.backends.cpu.get_cpu_capability()} kernels, not the fixtures' "
+                 f"{FIXTURE_CPU_CAPABILITY}: parity fractions {[round(f, 4) for f in fractions]}, "
+                 f"median errors {[f'{m:.2g}' for m in medians]} px")

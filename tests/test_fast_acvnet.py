@@ -62,7 +62,7 @@ def _run(model, state, left, right, *, train: bool, **kwargs):
 def test_fixture_parity(loaded, name, mode):
     full, attention, state, cases = loaded[name]
     model = attention if mode == "eval_att_only_out" else full
-    for case_name, case in cases.items():
+    for case_name, case in sorted(cases.items(), key=lambda item: item[0].startswith("noise")):
         outputs = _run(model, state, case["left"], case["right"], train=mode == "train_out")
         assert_parity(outputs, case[mode], f"{name}/{case_name}/{mode}")
 

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .conv3d import Conv3d
+from .norm import BatchNorm2d, BatchNorm3d, may_overwrite
 
 __all__ = ["LEAKY_SLOPE", "BasicConv", "Conv2x"]
 
@@ -37,10 +38,10 @@ class BasicConv(nn.Module):
         super().__init__()
         if is_3d:
             conv_type = nn.ConvTranspose3d if deconv else Conv3d
-            norm_type = nn.BatchNorm3d
+            norm_type = BatchNorm3d
         else:
             conv_type = nn.ConvTranspose2d if deconv else nn.Conv2d
-            norm_type = nn.BatchNorm2d
+            norm_type = BatchNorm2d
         self.conv = conv_type(in_channels, out_channels, bias=False, **conv_kwargs)
         self.bn = norm_type(out_channels)
         self.use_bn = bn
@@ -51,7 +52,7 @@ class BasicConv(nn.Module):
         if self.use_bn:
             x = self.bn(x)
         if self.relu:
-            x = F.leaky_relu(x, LEAKY_SLOPE)
+            x = F.leaky_relu(x, LEAKY_SLOPE, inplace=may_overwrite(x))
         return x
 
 

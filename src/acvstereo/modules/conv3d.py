@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .layout import is_channels_last
+from .norm import eager_inference
 
 __all__ = ["Conv3d", "channels_last_route_allowed", "onednn_enabled", "stock_uses_slow_conv3d"]
 
@@ -47,9 +48,7 @@ def _depth_groups(depth: int, plane: int) -> list[tuple[int, int]]:
 
 
 def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    if torch.jit.is_scripting() or torch.jit.is_tracing():
-        return False
-    if torch.compiler.is_compiling() or torch.compiler.is_exporting():
+    if not eager_inference():
         return False
     if x.device.type != "cpu" or x.dtype != torch.float32 or x.layout != torch.strided:
         return False
@@ -61,11 +60,7 @@ def _inference_route_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
 def channels_last_route_allowed(x: torch.Tensor) -> bool:
     """A channels-last (2D or 3D) CPU input outside export, scripting and compilation: the fast
     precisions' layout, where the routes here and ``modules.fused_conv`` apply (any dtype)."""
-    if torch.jit.is_scripting() or torch.jit.is_tracing():
-        return False
-    if torch.compiler.is_compiling() or torch.compiler.is_exporting():
-        return False
-    return x.device.type == "cpu" and is_channels_last(x)
+    return eager_inference() and x.device.type == "cpu" and is_channels_last(x)
 
 
 def onednn_enabled() -> bool:

@@ -10,6 +10,7 @@ import math
 from torch import nn
 
 from .conv3d import Conv3d
+from .norm import BatchNorm2d, BatchNorm3d
 
 __all__ = ["convbn", "convbn_3d", "convbn_3d_pair", "deconvbn_3d", "init_gwc_weights"]
 
@@ -23,13 +24,13 @@ def convbn(
         in_channels, out_channels, kernel_size, stride=stride, padding=padding, dilation=dilation,
         bias=False,
     )
-    return nn.Sequential(conv, nn.BatchNorm2d(out_channels))
+    return nn.Sequential(conv, BatchNorm2d(out_channels))
 
 
 def convbn_3d(in_channels: int, out_channels: int, kernel_size: int, stride: int, pad: int) -> nn.Sequential:
     """Bias-free ``Conv3d`` + ``BatchNorm3d``."""
     conv = Conv3d(in_channels, out_channels, kernel_size, stride=stride, padding=pad, bias=False)
-    return nn.Sequential(conv, nn.BatchNorm3d(out_channels))
+    return nn.Sequential(conv, BatchNorm3d(out_channels))
 
 
 def convbn_3d_pair(in_channels: int, out_channels: int, *, final_relu: bool = False) -> nn.Sequential:
@@ -48,7 +49,7 @@ def deconvbn_3d(in_channels: int, out_channels: int) -> nn.Sequential:
     deconv = nn.ConvTranspose3d(
         in_channels, out_channels, 3, stride=2, padding=1, output_padding=1, bias=False
     )
-    return nn.Sequential(deconv, nn.BatchNorm3d(out_channels))
+    return nn.Sequential(deconv, BatchNorm3d(out_channels))
 
 
 def init_gwc_weights(model: nn.Module) -> None:

@@ -12,6 +12,7 @@ from torch import nn
 from ..errors import AcvStereoError
 from .basic_conv import BasicConv, Conv2x
 from .conv_bn import init_gwc_weights
+from .norm import BatchNorm2d
 
 __all__ = ["MobileNetV2Features", "FeatureUp", "stem_block", "BACKBONE_NAME", "PYRAMID_CHANNELS"]
 
@@ -89,6 +90,6 @@ def stem_block(in_channels: int, mid_channels: int, out_channels: int, *, stride
     return nn.Sequential(
         BasicConv(in_channels, mid_channels, kernel_size=3, stride=stride, padding=1),
         nn.Conv2d(mid_channels, out_channels, 3, 1, 1, bias=False),
-        nn.BatchNorm2d(out_channels),
+        BatchNorm2d(out_channels),
         nn.ReLU(),
     )

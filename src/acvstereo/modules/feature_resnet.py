@@ -5,6 +5,7 @@ import torch
 from torch import nn
 
 from .conv_bn import convbn
+from .norm import BatchNorm2d
 
 __all__ = ["BasicBlock", "FeatureResNet"]
 
@@ -20,7 +21,7 @@ class BasicBlock(nn.Module):
         self.downsample = None
         if stride != 1 or in_channels != channels:
             self.downsample = nn.Sequential(
-                nn.Conv2d(in_channels, channels, 1, stride=stride, bias=False), nn.BatchNorm2d(channels)
+                nn.Conv2d(in_channels, channels, 1, stride=stride, bias=False), BatchNorm2d(channels)
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -33,6 +33,8 @@ def _fusable(conv: nn.Module, x: torch.Tensor) -> bool:
         return False
     if isinstance(conv.padding, str) or x.dtype not in (torch.float32, torch.bfloat16):
         return False
+    if x.dtype == torch.bfloat16 and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        return False  # oneDNN has no bf16 kernels below AVX-512 (AVX2 CPUs): the stock ops emulate
     if torch.is_grad_enabled() and (x.requires_grad or conv.weight.requires_grad):
         return False
     return channels_last_route_allowed(x) and onednn_enabled()

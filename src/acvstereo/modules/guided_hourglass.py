@@ -19,6 +19,7 @@ from torch import nn
 from .basic_conv import BasicConv
 from .conv3d import Conv3d
 from .conv_bn import init_gwc_weights
+from .norm import may_overwrite
 
 __all__ = ["ChannelAttention", "GuidedHourglass"]
 
@@ -36,7 +37,10 @@ class ChannelAttention(nn.Module):
         init_gwc_weights(self)
 
     def forward(self, volume: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.im_att(image)).unsqueeze(2) * volume
+        gate = torch.sigmoid(self.im_att(image)).unsqueeze(2)
+        if may_overwrite(volume):  # every caller hands over a fresh block output (see modules.norm)
+            return volume.mul_(gate)
+        return gate * volume
 
 
 def _conv3d(in_channels: int, out_channels: int, kernel_size: int, stride: int) -> BasicConv:
