@@ -103,6 +103,6 @@ def test_benchmark_train_times_full_steps_and_names_the_precision(tmp_path, caps
     assert report["batch"] == 1 and report["size"] == [64, 128] and report["threads"] == 1
     native = precision_module.cpu_supports_bf16()
     expected = "bf16" if precision == "auto" and native else "fp32"
-    assert report["precision"] == expected and report["channels_last"] is (expected == "bf16")
+    assert report["precision"] == expected and report["channels_last"] is True  # every CPU precision
     assert "training step" in capsys.readouterr().out
     assert main([*argv[:-2], "--repeats", "2", "--json", str(tmp_path / "x.json")]) == 2
