@@ -62,6 +62,7 @@ from acvstereo.train.trainer import (
     capture_rng,
     find_resume_checkpoint,
     lr_at_epoch,
+    lr_at_step,
     restore_rng,
     run_training,
     training_precision,
@@ -234,6 +235,21 @@ def test_lr_milestones_halve_or_divide_by_ten():
     assert lr_at_epoch(kitti, 399) == pytest.approx(1e-3) and lr_at_epoch(kitti, 400) == pytest.approx(1e-4)
 
 
+def test_warmup_ramps_the_lr_linearly_then_follows_the_epochs():
+    stage = StageConfig(lr=1e-3, lr_milestones=[2], warmup_steps=4)
+    assert [lr_at_step(stage, 0, step) for step in range(5)] == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3])
+    assert lr_at_step(stage, 2, 20) == pytest.approx(5e-4)
+    assert lr_at_step(StageConfig(lr=1e-3), 0, 0) == pytest.approx(1e-3)
+
+
+def test_training_applies_the_warmup_per_step(helper, tmp_path):
+    raw = {**TINY_CONFIG, "save_every_steps": 0, "steps_per_epoch": 3,
+           "stages": [{"epochs": 2, "lr": 0.01, "warmup_steps": 4, "loss_weights": [1.0, 0.3]}]}
+    run_training(config_from_dict(raw), tmp_path / "run", train_set=helper.ShiftedPairs(12))
+    logged = [record["lr"] for _, record in sorted(train_records(tmp_path / "run").items())]
+    assert logged == pytest.approx([0.0025, 0.005, 0.0075, 0.01, 0.01, 0.01])
+
+
 # ----------------------------------------------------------------------------- configs
 
 
@@ -291,6 +307,7 @@ def test_overrides_and_round_trip(tmp_path):
     ({"init_checkpoint": "bundled"}, "no weights are bundled for 'tiny_test'"),
     ({"stages": []}, "at least one training stage"),
     ({"stages": [{"lr_milestones": [10, 5], "loss_weights": [1.0, 0.3]}]}, "increasing positive epochs"),
+    ({"stages": [{"warmup_steps": -1, "loss_weights": [1.0, 0.3]}]}, "warmup_steps must be >= 0"),
 ])
 def test_bad_configs_fail_before_training(helper, changes, message):
     raw = {**json.loads(json.dumps(TINY_CONFIG)), **changes}

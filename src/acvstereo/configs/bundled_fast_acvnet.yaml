@@ -53,6 +53,9 @@ stages:
   - name: finetune
     epochs: 400
     lr: 0.0005
+    # A run folder lost between machines restarts from the committed weights with a fresh Adam: at
+    # full lr that cost 0.3 px of real validation EPE over the first 250 steps (2026-12-17).
+    warmup_steps: 250
     lr_milestones: [120, 200, 280]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1

@@ -90,6 +90,7 @@ class StageConfig:
     lr: float = 1e-3
     lr_milestones: list[int] = field(default_factory=list)
     lr_gamma: float = 0.5
+    warmup_steps: int = 0
     attention_only: bool = False
     freeze_attention: bool = False
     loss_weights: list[float] | None = None
@@ -412,6 +413,8 @@ def _check_stage(config: TrainConfig, stage: StageConfig, where: str) -> None:
     if stage.lr_milestones != sorted(set(stage.lr_milestones)) or any(m < 1 for m in stage.lr_milestones):
         raise ConfigError(f"{where}.lr_milestones must be increasing positive epochs, "
                           f"got {stage.lr_milestones}")
+    if stage.warmup_steps < 0:
+        raise ConfigError(f"{where}.warmup_steps must be >= 0 (0: no warm-up), got {stage.warmup_steps}")
     if stage.attention_only and stage.freeze_attention:
         raise ConfigError(f"{where}: attention_only and freeze_attention exclude each other")
     model = _check_buildable(config, stage, where)
