@@ -34,8 +34,9 @@ class _InPlaceInference:
     """Mixin over ``nn.modules.batchnorm._BatchNorm``: the in-place eval forward described above."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # CPU only: on CUDA the stock eval forward is cuDNN's kernel, whose numbers may differ.
         if self.training or not self.track_running_stats or not may_overwrite(x) or \
-                self.weight is None or x.dtype != self.weight.dtype:
+                x.device.type != "cpu" or self.weight is None or x.dtype != self.weight.dtype:
             return super().forward(x)
         self._check_input_dim(x)
         empty = x.new_empty(0)
