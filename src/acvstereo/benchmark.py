@@ -25,6 +25,7 @@ from typing import Any
 import torch
 
 from .hugepages import THP_VARIABLE
+from .precision import cpu_supports_bf16
 
 __all__ = ["BACKENDS", "matmul_ceiling", "time_forward", "measure", "run_benchmark", "format_table", "write_json"]
 
@@ -143,8 +144,10 @@ def run_benchmark(
         "size": [height, width], "threads": threads, "repeats": repeats, "cpu": _cpu_name(),
         # The subprocesses inherit this process's environment (acvstereo.hugepages).
         "torch_hugepages": os.environ.get(THP_VARIABLE) == "1",
+        # Emulated bf16 (no AMX / AVX-512-BF16) runs ~1 GFLOP/s: 2048³ would take minutes.
         "matmul_ceiling_gflops": {"fp32": matmul_ceiling(torch.float32, threads),
-                                  "bf16": matmul_ceiling(torch.bfloat16, threads)},
+                                  "bf16": matmul_ceiling(torch.bfloat16, threads,
+                                                         size=2048 if cpu_supports_bf16() else 512)},
         "results": [],
     }
     with tempfile.TemporaryDirectory() as scratch:
