@@ -8,6 +8,7 @@ from torch import nn
 from acvstereo.modules.basic_conv import BasicConv
 from acvstereo.modules.guided_hourglass import ChannelAttention
 from acvstereo.modules.norm import BatchNorm2d, BatchNorm3d, eager_inference, may_overwrite
+from acvstereo.registry import create_model
 
 
 def _randomised(norm: nn.modules.batchnorm._BatchNorm) -> nn.modules.batchnorm._BatchNorm:
@@ -82,3 +83,17 @@ def test_blocks_overwrite_only_without_gradients():
     kept = block(volume)  # recording gradients: the attention leaves its input alone
     out = attention(kept, image)
     assert out.data_ptr() != kept.data_ptr() and torch.equal(out, expected) and out.requires_grad
+
+
+@pytest.mark.parametrize("name", ["fast_acvnet", "acvnet"])
+def test_whole_models_give_the_same_numbers_with_and_without_overwriting(name):
+    """Without gradients the blocks overwrite; in grad mode with frozen weights the same routes run
+    out of place: both forwards must agree bit for bit."""
+    torch.manual_seed(0)
+    model = create_model(name).eval().requires_grad_(False)
+    left, right = torch.randn(1, 3, 64, 128), torch.randn(1, 3, 64, 128)
+    with torch.no_grad():
+        overwritten = model(left, right)[0]
+    with torch.enable_grad():
+        stock = model(left, right)[0]
+    assert torch.equal(overwritten, stock)
