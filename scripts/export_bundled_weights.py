@@ -8,14 +8,15 @@ Reads ``best.ckpt`` of the run (best EPE on the first validation set: the held-o
 OpenCV StereoSGBM on the held-out real validation scenes and on the demo's Motorcycle pair (never
 trained or tuned on), and writes the model card ``<model>.md`` and the curve ``<model>_curve.png``.
 The run folder's ``init.json`` (``--record-warm-start MODEL``, which scripts/train_bundled_weights.sh
-runs when a run starts from the committed weights) says how many steps those weights already had.
+runs when a run starts from the committed weights) holds those weights' metadata: their lineage (every
+earlier training segment, acvstereo.train.lineage), to which the export adds this run's segments.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import subprocess
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -31,26 +32,36 @@ from acvstereo.data import StereoFolder
 from acvstereo.demo import format_table, run_demo, score, sgbm_disparity
 from acvstereo.predict import StereoMatcher
 from acvstereo.registry import create_model
+from acvstereo.precision import describe_hardware
 from acvstereo.train.config import config_from_dict
+from acvstereo.train.lineage import (Segment, describe_training_data, lineage_from_metadata,
+                                     lineage_to_metadata, read_run_records, run_segments)
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "src" / "acvstereo" / "weights"
-# Gaps longer than this between logged steps are pauses between working periods, not training.
-PAUSE_S = 600
 CURVE_COLUMNS = (("val", "real val"), ("val_motorcycle", "Motorcycle"), ("val_synthetic", "synthetic val"))
-# The recipe's data mix over the fine-tuning run (step of the run it took effect, what), for the card:
-# the run folder's config only holds the latest.
-MIX_HISTORY = (
-    (0, "75 % real, 25 % synthetic from the first-generation generator (v1, photometric off, 6-16 objects)"),
-    (1800, "65 % real, 35 % synthetic from the second-generation generator (v2, defaults), which "
-           "`scripts/compare_synthetic_generators.py` showed far better (docs/synthetic.md)"),
+RUN_STAGE = "real + synthetic fine-tuning"
+# The weights committed in cab1166 (5,450 steps) were written before safetensors carried a lineage;
+# their history, from the model cards of 9e013ae and cab1166:
+LEGACY_LINEAGE = (
+    Segment("synthetic pre-training (attention-only stage, then complete; random init)", 700, 0.65,
+            "Intel(R) Xeon(R) Processor @ 2.00GHz, 2 cores (AVX-512; no AMX / AVX-512-BF16)", "fp32",
+            "100 % synthetic (generator v1)"),
+    Segment(RUN_STAGE, 4750, 4.29, "Intel(R) Xeon(R) Processor, 2 cores (AMX, AVX-512-BF16)",
+            "bf16 autocast + channels-last", "75 % folder ../shared/data/real_train, 25 % synthetic "
+            "(generator v1, photometric off) to step 1,800 of the run; then 65 % folder "
+            "../shared/data/real_train, 35 % synthetic (generator v2)"),
 )
+LEGACY_METADATA = {"steps": "4750", "total_steps": "5450"}
 
 
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="training run folder (has best.ckpt, metrics.jsonl)")
     parser.add_argument("--last", action="store_true", help="export last.ckpt instead of best.ckpt")
-    parser.add_argument("--hardware", default="", help="extra hardware note for the card")
+    parser.add_argument("--out", type=Path, default=WEIGHTS_DIR,
+                        help="folder for the weights, card and curve (default: the package's; another one for a dry run)")
+    parser.add_argument("--hardware", default="",
+                        help="hardware of the run's starts logged without a 'start' record (default: this machine)")
     parser.add_argument("--record-warm-start", metavar="MODEL",
                         help="only write RUN/init.json: the committed weights of MODEL that a fresh run starts from")
     return parser.parse_args()
@@ -90,45 +101,49 @@ def read_records(run: Path) -> list[dict]:
     return sorted(latest.values(), key=lambda r: (r.get("step") or 0, r.get("time", 0)))
 
 
-def curve(records: list[dict]) -> dict[int, dict[str, dict]]:
-    """step -> {validation label: metrics}."""
+def curve(records: list[dict], offset: int, last_step: int) -> dict[int, dict[str, dict]]:
+    """Total step -> {validation label: {"epe", "thres2"}} of the run, up to ``last_step`` of it."""
     labels = {label for label, _ in CURVE_COLUMNS}
     points: dict[int, dict[str, dict]] = {}
     for record in records:
-        if record.get("kind") in labels:
-            points.setdefault(record["step"], {})[record["kind"]] = record
-    return dict(sorted(points.items()))
+        if record.get("kind") in labels and record["step"] <= last_step:
+            points.setdefault(record["step"] + offset, {})[record["kind"]] = {
+                "epe": record["epe"], "thres2": record["thres2"]}
+    return points
 
 
-def curve_table(points: dict[int, dict[str, dict]], offset: int) -> str:
-    head = "| step (total) | " + " | ".join(f"{name} EPE | {name} bad-2 %" for _, name in CURVE_COLUMNS) + " |"
+def curve_table(points: dict[int, dict[str, dict]]) -> str:
+    head = "| total step | " + " | ".join(f"{name} EPE | {name} bad-2 %" for _, name in CURVE_COLUMNS) + " |"
     rows = [head, "|---:|" + "---:|" * 2 * len(CURVE_COLUMNS)]
-    for step, sets in points.items():
+    for step, sets in sorted(points.items()):
         cells = []
         for label, _ in CURVE_COLUMNS:
             entry = sets.get(label, {})
             cells += [f"{entry.get('epe', float('nan')):.3f}", f"{entry.get('thres2', float('nan')):.2f}"]
-        rows.append(f"| {step} ({step + offset}) | " + " | ".join(cells) + " |")
+        rows.append(f"| {step} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
-def plot_curve(points: dict[int, dict[str, dict]], offset: int, sgbm: dict[str, float], path: Path) -> None:
+def plot_curve(points: dict[int, dict[str, dict]], lineage: list[Segment], sgbm: dict[str, dict[str, float]],
+               path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(1, 2, figsize=(11, 4))
-    steps = np.array(list(points)) + offset
+    steps = sorted(points)
+    boundaries = np.cumsum([segment.steps for segment in lineage])[:-1]
     for axis, (metric, title) in zip(axes, (("epe", "EPE (px)"), ("thres2", "bad-2 (%)"))):
         for label, name in CURVE_COLUMNS:
-            values = [points[s].get(label, {}).get(metric, np.nan) for s in points]
+            values = [points[s].get(label, {}).get(metric, np.nan) for s in steps]
             axis.plot(steps, values, marker=".", label=name)
         for name, value in sgbm.items():
-            if metric in value:
-                axis.axhline(value[metric], linestyle="--", linewidth=1, color="grey")
-                axis.annotate(f"SGBM {name}", (steps.min() if len(steps) else 0, value[metric]), fontsize=7)
-        axis.set_xlabel("optimiser steps (total)")
+            axis.axhline(value[metric], linestyle="--", linewidth=1, color="grey")
+            axis.annotate(f"SGBM {name}", (steps[0] if steps else 0, value[metric]), fontsize=7)
+        for boundary in boundaries:
+            axis.axvline(boundary, linestyle=":", linewidth=1, color="black")
+        axis.set_xlabel("optimiser steps (total); dotted: a new training segment")
         axis.set_title(title)
         axis.grid(alpha=0.3)
     axes[0].legend()
@@ -137,22 +152,57 @@ def plot_curve(points: dict[int, dict[str, dict]], offset: int, sgbm: dict[str, 
     plt.close(figure)
 
 
-def training_hours(records: list[dict]) -> float:
-    """Hours spent training: the sum of the gaps between logged steps, pauses excluded."""
-    times = sorted(r["time"] for r in records if r.get("kind") == "train")
-    gaps = np.diff(times)
-    return float(gaps[gaps < PAUSE_S].sum() / 3600) if len(times) > 1 else 0.0
+def init_metadata(run: Path) -> dict[str, str] | None:
+    """The metadata of the weights the run warm-started from (None for a run from scratch)."""
+    path = run / "init.json"
+    return json.loads(path.read_text())["weights"] if path.is_file() else None
 
 
-def cpu_name() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown CPU"
-    fields = dict(line.split(":", 1) for line in out.splitlines() if ":" in line)
-    flags = fields.get("Flags", "")
-    extras = [name for name, flag in (("AMX", "amx_bf16"), ("AVX-512-BF16", "avx512_bf16")) if flag in flags.split()]
-    return f"{fields.get('Model name', '?').strip()}, {os.cpu_count()} cores ({', '.join(extras) or 'no AMX / AVX-512-BF16'})"
+def _is_legacy(metadata: dict[str, str]) -> bool:
+    return all(metadata.get(key) == value for key, value in LEGACY_METADATA.items())
+
+
+def inherited_lineage(metadata: dict[str, str] | None) -> list[Segment]:
+    """The segments of the weights the run warm-started from."""
+    if metadata is None:
+        return []
+    lineage = lineage_from_metadata(metadata)
+    if lineage is not None:
+        return lineage
+    if _is_legacy(metadata):
+        return list(LEGACY_LINEAGE)
+    raise SystemExit("the weights the run started from (init.json) carry no lineage; say where they came from")
+
+
+def inherited_curve(metadata: dict[str, str] | None, model: str) -> dict[int, dict[str, dict]]:
+    """The validation curve of the weights the run warm-started from: their metadata's ``curve``, or
+    for the legacy weights the table of the committed card (rows ``| step (total step) | ...``)."""
+    if metadata is None:
+        return {}
+    if "curve" in metadata:
+        return {int(step): sets for step, sets in json.loads(metadata["curve"]).items()}
+    if not _is_legacy(metadata):
+        return {}
+    points = {}
+    for line in (WEIGHTS_DIR / f"{model}.md").read_text().splitlines():
+        match = re.fullmatch(r"\| \d+ \((\d+)\) \|(.*)\|", line.strip())
+        if match:
+            values = [float(cell) for cell in match.group(2).split("|")]
+            points[int(match.group(1))] = {label: {"epe": values[2 * i], "thres2": values[2 * i + 1]}
+                                           for i, (label, _) in enumerate(CURVE_COLUMNS)}
+    return points
+
+
+def lineage_table(segments: list[Segment]) -> str:
+    rows = ["| # | stage | steps | total after | hours | hardware | precision | data |",
+            "|---:|---|---:|---:|---:|---|---|---|"]
+    total = 0
+    for number, segment in enumerate(segments, 1):
+        total += segment.steps
+        hours = "?" if segment.hours is None else f"{segment.hours:.2f}"
+        rows.append(f"| {number} | {segment.stage} | {segment.steps:,} | {total:,} | {hours} | "
+                    f"{segment.hardware} | {segment.precision} | {segment.data} |")
+    return "\n".join(rows)
 
 
 def score_real_scenes(config: dict, checkpoint: Path, model: str) -> tuple[list[dict], dict[str, float]]:
@@ -196,31 +246,31 @@ def main() -> None:
     state = read_state_dict(source)
     create_model(model_name).load_state_dict(state, strict=True)
     steps = int(checkpoint.get("progress", {}).get("global_step", 0))
-    init = json.loads((args.run / "init.json").read_text()) if (args.run / "init.json").is_file() else {}
-    offset = int(init.get("total_steps", 0))
-    target = WEIGHTS_DIR / f"{model_name}.safetensors"
-    write_safetensors(target, state, {"model": model_name, "steps": str(steps), "total_steps": str(steps + offset),
-                                      "source": source.name})
-    records = read_records(args.run)
-    points = curve(records)
     config = checkpoint["config"]
+    inherited = init_metadata(args.run)
+    lineage = inherited_lineage(inherited)
+    offset = sum(segment.steps for segment in lineage)
+    lineage += run_segments(read_run_records(args.run), steps, RUN_STAGE, describe_training_data(config["train_data"]),
+                            unknown_hardware=args.hardware or describe_hardware("cpu"))
+    points = {**inherited_curve(inherited, model_name), **curve(read_records(args.run), offset, steps)}
+    args.out.mkdir(parents=True, exist_ok=True)
+    target = args.out / f"{model_name}.safetensors"
+    write_safetensors(target, state, {"model": model_name, "steps": str(steps), "total_steps": str(steps + offset),
+                                      "source": source.name, "lineage": lineage_to_metadata(lineage),
+                                      "curve": json.dumps(points)})
     demo = run_demo(Path(tempfile.mkdtemp(prefix="acvstereo-card-")), model=model_name, checkpoint=str(target))
     rows, means = score_real_scenes(config, target, model_name)
     sgbm_lines = {"Motorcycle": {"epe": demo["sgbm"]["epe"], "thres2": demo["sgbm"]["bad2"]},
                   "real val": {"epe": means["sgbm_epe"], "thres2": means["sgbm_bad2"]}}
-    plot_curve(points, offset, sgbm_lines, WEIGHTS_DIR / f"{model_name}_curve.png")
-    amp = config.get("amp", "none")
+    plot_curve(points, lineage, sgbm_lines, args.out / f"{model_name}_curve.png")
     card = CARD.format(
-        model=model_name, steps=steps, total=steps + offset, offset=offset, source=source.name,
-        hours=training_hours(records), hardware=f"{cpu_name()} {args.hardware}".strip(),
-        precision={"none": "fp32", "auto": "bf16 autocast + channels-last (native bf16)"}.get(amp, f"{amp} autocast"),
-        batch=config["batch_size"], mix="\n".join(f"   - from step {step:,}: {text}" for step, text in MIX_HISTORY
-                                                   if step <= steps),
-        curve=curve_table(points, offset), demo=format_table(demo),
+        model=model_name, steps=steps, total=steps + offset, source=source.name,
+        history=lineage_table(lineage), hours=sum(segment.hours or 0.0 for segment in lineage),
+        batch=config["batch_size"], curve=curve_table(points), demo=format_table(demo),
         real=real_table(rows, means), val_scenes=", ".join(r["scene"] for r in rows),
         size_mb=target.stat().st_size / 1e6, config=yaml.safe_dump(config, sort_keys=False).strip(),
     )
-    (WEIGHTS_DIR / f"{model_name}.md").write_text(card)
+    (args.out / f"{model_name}.md").write_text(card)
     print(card)
 
 
@@ -232,18 +282,19 @@ predict` and `acvstereo demo` when no checkpoint is given. Written by
 
 ## How they were trained
 
-1. **Synthetic pre-training** ({offset} steps, earlier working periods): the built-in generator
-   (`acvstereo.data.synthetic`, exact disparity and occlusion; textures from scikit-image's
-   photographs — never the Motorcycle pair — and procedural patterns), attention-only stage then
-   complete, from a random backbone (no ImageNet weights offline).
-2. **Real + synthetic fine-tuning** ({steps} steps, this run, warm-started from those weights with a
-   fresh optimiser; shipped config `bundled_fast_acvnet`, below): batch {batch}, random crops with
-   scale jitter, vertical flips and mild camera colour jitter; samples from
-   `../shared/data/real_train/` minus the validation scenes, mixed with synthetic ones:
-{mix}
+Every segment of training behind these weights (also stored in the safetensors metadata,
+`lineage`), oldest first; each run warm-started from the weights before it with a fresh optimiser.
 
-- **Total:** {total} optimiser steps; exported from `{source}` (best EPE on the real validation scenes).
-- **Wall time of the fine-tuning:** {hours:.2f} h on {hardware}, {precision}.
+{history}
+
+- **Total:** {total:,} optimiser steps in {hours:.2f} h of training; exported from `{source}` of the
+  last run (best EPE on the real validation scenes), its step {steps:,}.
+- **Pre-training data:** the built-in generator (`acvstereo.data.synthetic`, exact disparity and
+  occlusion; textures from scikit-image's photographs — never the Motorcycle pair — and procedural
+  patterns), from a random backbone (no ImageNet weights offline).
+- **Fine-tuning** (shipped config `bundled_fast_acvnet`, below): batch {batch}, random crops with
+  scale jitter, vertical flips and mild camera colour jitter; real samples from
+  `../shared/data/real_train/` minus the validation scenes, mixed with synthetic ones as the table says.
 - **Reproduce / continue:** `scripts/train_bundled_weights.sh` (resumable; without a run folder it
   warm-starts from these weights).
 
@@ -271,8 +322,9 @@ Scored over every pixel with finite ground truth; SGBM's holes filled from the l
 
 ## Curve
 
-Validation during training (bf16 autocast, so within ~0.05 px of the fp32 numbers above); steps of
-this run, with the total in brackets. `{model}_curve.png` plots it with SGBM's level dashed.
+Validation during training, in each segment's precision (bf16 autocast is within ~0.05 px of the
+fp32 numbers above), carried from run to run in the safetensors metadata (`curve`); the real
+validation scenes are the same throughout. `{model}_curve.png` plots it with SGBM's level dashed.
 
 ![curve]({model}_curve.png)
 

@@ -3,6 +3,7 @@ preparation, and the bf16 path on the real fixture crops (runs, deterministic, c
 from __future__ import annotations
 
 import copy
+import os
 
 import pytest
 import torch
@@ -10,7 +11,8 @@ from torch import nn
 
 from acvstereo import create_model
 from acvstereo import precision as precision_module
-from acvstereo.precision import autocast, cpu_supports_bf16, full_precision, prepare_model, resolve_precision
+from acvstereo.precision import (autocast, cpu_supports_bf16, describe_hardware, full_precision, prepare_model,
+                                 resolve_precision)
 
 
 def test_fp32_and_cuda_precisions_resolve_unchanged():
@@ -175,3 +177,17 @@ def test_strided_depthwise_convs_train_in_fp32_under_cpu_autocast():
     assert x.grad is not None
     copied = copy.deepcopy(model)  # the forward stays bound to its own module
     assert copied[0].forward.__self__ is copied[0]
+
+
+def test_describe_hardware_names_the_cpu_its_cores_and_native_bf16(monkeypatch, tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: Test CPU 9000\nflags\t\t: fpu avx2 amx_bf16\n")
+    real_field = precision_module._cpuinfo_field
+    monkeypatch.setattr(precision_module, "_cpuinfo_field", lambda name, path=None: real_field(name, str(info)))
+    text = describe_hardware("cpu")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert text == f"Test CPU 9000, {cores} cores ({torch.backends.cpu.get_cpu_capability()}; AMX)"
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx2\n")
+    assert "no AMX / AVX-512-BF16" in describe_hardware("cpu")
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda device: "Test GPU")
+    assert describe_hardware("cuda:0") == "Test GPU"

@@ -23,6 +23,7 @@ import torch
 import yaml
 
 from acvstereo.checkpoint import read_checkpoint, read_state_dict
+from acvstereo.precision import describe_hardware
 from acvstereo.cli import main as cli_main
 from acvstereo.registry import create_model
 from acvstereo.train.config import (
@@ -57,6 +58,7 @@ from acvstereo.train.losses import (
     valid_disparity_mask,
 )
 from acvstereo.train.observe import RunLog, disparity_panels, format_epoch_summary
+from acvstereo.train.lineage import read_run_records, run_segments
 from acvstereo.train.trainer import (
     Trainer,
     capture_rng,
@@ -673,3 +675,8 @@ def test_sigkill_mid_epoch_then_resume_continues_the_same_curve(helper, tmp_path
         assert records[step]["loss"] == pytest.approx(reference[step]["loss"], rel=1e-6, abs=1e-7), step
     final = read_state_dict(tmp_path / "reference" / "last.ckpt")
     assert all(torch.allclose(final[k], resumed["model"][k], atol=1e-6) for k in final)
+    starts = [r for r in read_run_records(out) if r.get("event") == "start"]
+    assert [r["step"] for r in starts] == [0, saved["progress"]["global_step"]]
+    assert starts[0]["hardware"] == describe_hardware("cpu") and starts[0]["world_size"] == 1
+    (segment,) = run_segments(read_run_records(out), 12, stage="tiny", data="synthetic")
+    assert segment.steps == 12 and segment.hours > 0

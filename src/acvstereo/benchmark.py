@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from .hugepages import THP_VARIABLE
-from .precision import cpu_supports_bf16
+from .precision import cpu_supports_bf16, describe_hardware
 
 __all__ = ["BACKENDS", "matmul_ceiling", "time_forward", "measure", "run_benchmark", "format_table", "write_json"]
 
@@ -141,7 +141,7 @@ def run_benchmark(
     paths += [("fp32", "onnxruntime")] if "onnxruntime" in backends else []
     report: dict[str, Any] = {
         "fallbacks": fallbacks,
-        "size": [height, width], "threads": threads, "repeats": repeats, "cpu": _cpu_name(),
+        "size": [height, width], "threads": threads, "repeats": repeats, "cpu": describe_hardware("cpu"),
         # The subprocesses inherit this process's environment (acvstereo.hugepages).
         "torch_hugepages": os.environ.get(THP_VARIABLE) == "1",
         # Emulated bf16 (no AMX / AVX-512-BF16) runs ~1 GFLOP/s: 2048³ would take minutes.
@@ -192,14 +192,6 @@ def _torch_paths(precisions) -> tuple[list[tuple[str, str]], dict[str, str]]:
         runs.add(ran)
         paths.append((precision, "torch"))
     return paths, fallbacks
-
-
-def _cpu_name() -> str:
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return "unknown"
-    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown")
 
 
 def format_table(report: dict[str, Any]) -> str:

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
+import platform
 import types
 import warnings
 from pathlib import Path
@@ -27,6 +29,7 @@ from .fusion import CONVOLUTION_TYPES, fold_batchnorm, fuse_conv_activation
 __all__ = [
     "PRECISIONS",
     "cpu_supports_bf16",
+    "describe_hardware",
     "resolve_precision",
     "available_precisions",
     "autocast",
@@ -43,13 +46,18 @@ _CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def _cpuinfo_flags(path: str = "/proc/cpuinfo") -> set[str]:
+def _cpuinfo_field(name: str, path: str = "/proc/cpuinfo") -> str:
+    """The first ``name : value`` line of ``/proc/cpuinfo`` (empty where there is none)."""
     try:
         text = Path(path).read_text()
     except OSError:
-        return set()
-    flags = next((line for line in text.splitlines() if line.startswith("flags")), "")
-    return set(flags.partition(":")[2].split())
+        return ""
+    line = next((line for line in text.splitlines() if line.split(":", 1)[0].strip() == name), "")
+    return line.partition(":")[2].strip()
+
+
+def _cpuinfo_flags(path: str = "/proc/cpuinfo") -> set[str]:
+    return set(_cpuinfo_field("flags", path).split())
 
 
 def cpu_supports_bf16() -> bool:
@@ -59,6 +67,22 @@ def cpu_supports_bf16() -> bool:
     if any(probe is not None and probe() for probe in probes):
         return True
     return bool(_cpuinfo_flags() & set(_CPU_BF16_FLAGS))
+
+
+def describe_hardware(device: torch.device | str = "cpu") -> str:
+    """What ``device`` is, for logs and model cards: the GPU's name, or the CPU's model, the cores
+    this process may use, ATen's kernel level and whether bf16 is native, e.g.
+    ``"AMD EPYC, 2 cores (AVX2; no AMX / AVX-512-BF16)"``."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    if device.type != "cpu":
+        return device.type
+    flags = _cpuinfo_flags()
+    native = [label for label, flag in (("AMX", "amx_bf16"), ("AVX-512-BF16", "avx512_bf16")) if flag in flags]
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (f"{_cpuinfo_field('model name') or platform.processor() or 'unknown CPU'}, {cores} cores "
+            f"({torch.backends.cpu.get_cpu_capability()}; {', '.join(native) or 'no AMX / AVX-512-BF16'})")
 
 
 def _check_name(precision: str) -> None:

@@ -28,7 +28,7 @@ from .. import metrics
 from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from ..errors import InputError
 from ..models._checks import padded_size
-from ..precision import cpu_supports_bf16, prepare_model
+from ..precision import cpu_supports_bf16, describe_hardware, prepare_model
 from ..registry import create_model
 from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label, validate_config
 from .data import SeededSamples, as_sample, build_dataset, build_training_set, worker_error_message
@@ -233,6 +233,11 @@ class Trainer:
         barrier(self.context)
         purge = self.progress.global_step if resume is not None else None
         self.log = RunLog(self.out_dir, self.context.is_main, purge_step=purge)
+        # Every (re)start says where it ran: a run resumed on other machines is several segments
+        # (acvstereo.train.lineage), and weights exported from it describe each one.
+        self.log.record({"event": "start", "step": self.progress.global_step,
+                         "hardware": describe_hardware(self.device), "precision": self.precision_note,
+                         "world_size": self.context.world_size})
         self.log.line(f"training precision: {self.precision_note}")
 
     def _check_fresh_out_dir(self) -> None:
