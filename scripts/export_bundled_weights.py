@@ -91,13 +91,11 @@ def weights_metadata(path: Path) -> dict[str, str]:
         return handle.metadata() or {}
 
 
-def read_records(run: Path) -> list[dict]:
-    """The run's jsonl records; after a resume, records of a step already logged replace the old ones."""
+def latest_records(records: list[dict]) -> list[dict]:
+    """The run's records by step; after a resume, records of a step already logged replace the old ones."""
     latest: dict[tuple, dict] = {}
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        if line.strip():
-            entry = json.loads(line)
-            latest[(entry.get("kind", entry.get("event")), entry.get("step"), entry.get("text"))] = entry
+    for entry in records:
+        latest[(entry.get("kind", entry.get("event")), entry.get("step"), entry.get("text"))] = entry
     return sorted(latest.values(), key=lambda r: (r.get("step") or 0, r.get("time", 0)))
 
 
@@ -250,9 +248,10 @@ def main() -> None:
     inherited = init_metadata(args.run)
     lineage = inherited_lineage(inherited)
     offset = sum(segment.steps for segment in lineage)
-    lineage += run_segments(read_run_records(args.run), steps, RUN_STAGE, describe_training_data(config["train_data"]),
+    records = read_run_records(args.run)
+    lineage += run_segments(records, steps, RUN_STAGE, describe_training_data(config["train_data"]),
                             unknown_hardware=args.hardware or describe_hardware("cpu"))
-    points = {**inherited_curve(inherited, model_name), **curve(read_records(args.run), offset, steps)}
+    points = {**inherited_curve(inherited, model_name), **curve(latest_records(records), offset, steps)}
     args.out.mkdir(parents=True, exist_ok=True)
     target = args.out / f"{model_name}.safetensors"
     write_safetensors(target, state, {"model": model_name, "steps": str(steps), "total_steps": str(steps + offset),
