@@ -104,5 +104,6 @@ def test_benchmark_train_times_full_steps_and_names_the_precision(tmp_path, caps
     native = precision_module.cpu_supports_bf16()
     expected = "bf16" if precision == "auto" and native else "fp32"
     assert report["precision"] == expected and report["channels_last"] is True  # every CPU precision
+    assert report["hardware"] == precision_module.describe_hardware("cpu")
     assert "training step" in capsys.readouterr().out
     assert main([*argv[:-2], "--repeats", "2", "--json", str(tmp_path / "x.json")]) == 2

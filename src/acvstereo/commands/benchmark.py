@@ -84,6 +84,6 @@ def _run_train(args: argparse.Namespace, models: list[str]) -> int:
     write_json(report, target, overwrite=args.overwrite)
     print(f"{report['model']} training step, batch {report['batch']}, {height}x{width}, {report['threads']} "
           f"threads, {report['precision_note']}: median {report['train_step_s']:.3f} s "
-          f"({report['steps_per_s']:.3f} steps/s) over {len(report['times_s'])} steps")
+          f"({report['steps_per_s']:.3f} steps/s) over {len(report['times_s'])} steps on {report['hardware']}")
     print(f"wrote {target}")
     return 0

@@ -14,6 +14,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..distributed import DistributedContext
+from ..precision import describe_hardware
 from .config import config_from_dict, validate_config
 from .trainer import Trainer
 
@@ -65,6 +66,7 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
     median = statistics.median(times)
     return {
         "model": model, "batch": batch, "size": [height, width], "threads": threads, "device": device,
+        "hardware": describe_hardware(device),
         "precision_asked": precision, "precision": "fp32" if trainer.amp == "none" else trainer.amp,
         "channels_last": trainer.channels_last, "precision_note": trainer.precision_note,
         "train_step_s": median, "times_s": times, "warmup": warmup,
