@@ -56,11 +56,11 @@ stages:
     # A run folder lost between machines restarts from the committed weights with a fresh Adam: at
     # full lr that cost 0.3 px of real validation EPE over the first 250 steps (2026-12-17).
     warmup_steps: 250
-    # Halve the lr after 1,000, 1,750 and 2,250 steps of a run: about what one 3-hour CPU working
-    # period trains, so each period's export has had the decay. At a constant 5e-4 the real
+    # Halve the lr after 1,000, 1,500 and 2,000 steps of a run: one 3-hour CPU working period
+    # trains ~2,200, so each period's export has had the decay. At a constant 5e-4 the real
     # validation EPE only went 1.32 -> 1.22 px over the last 1,250 of 5,000 steps. The paper's
     # fine-tuning ends at a lower lr too.
-    lr_milestones: [4, 7, 9]
+    lr_milestones: [4, 6, 8]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
 save_every_steps: 100
