@@ -41,7 +41,8 @@ __all__ = [
 PRECISIONS: dict[str, torch.dtype | None] = {
     "fp32": None, "fp32-fast": None, "bf16": torch.bfloat16, "fp16": torch.float16,
 }
-_CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+# /proc/cpuinfo flag -> what it is called in reports
+_CPU_BF16_FLAGS = {"amx_bf16": "AMX", "avx512_bf16": "AVX-512-BF16"}
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -79,7 +80,7 @@ def describe_hardware(device: torch.device | str = "cpu") -> str:
     if device.type != "cpu":
         return device.type
     flags = _cpuinfo_flags()
-    native = [label for label, flag in (("AMX", "amx_bf16"), ("AVX-512-BF16", "avx512_bf16")) if flag in flags]
+    native = [label for flag, label in _CPU_BF16_FLAGS.items() if flag in flags]
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return (f"{_cpuinfo_field('model name') or platform.processor() or 'unknown CPU'}, {cores} cores "
             f"({torch.backends.cpu.get_cpu_capability()}; {', '.join(native) or 'no AMX / AVX-512-BF16'})")
