@@ -265,12 +265,21 @@ def main() -> None:
     card = CARD.format(
         model=model_name, steps=steps, total=steps + offset, source=source.name,
         history=lineage_table(lineage), hours=sum(segment.hours or 0.0 for segment in lineage),
-        batch=config["batch_size"], curve=curve_table(points), demo=format_table(demo),
+        batch=config["batch_size"], averaging=averaging_note(config), curve=curve_table(points), demo=format_table(demo),
         real=real_table(rows, means), val_scenes=", ".join(r["scene"] for r in rows),
         size_mb=target.stat().st_size / 1e6, config=yaml.safe_dump(config, sort_keys=False).strip(),
     )
     (args.out / f"{model_name}.md").write_text(card)
     print(card)
+
+
+def averaging_note(config: dict) -> str:
+    """The card's line on the moving average of the weights, if the run kept one."""
+    decay = config.get("ema_decay")
+    if decay is None:
+        return ""
+    return (f"- **Weight averaging:** validation, `best.ckpt` and so these weights are the run's moving\n"
+            f"  average of the weights and BatchNorm statistics (`ema_decay: {decay}`, timm's `ModelEmaV3`).\n")
 
 
 CARD = """# Bundled weights: `{model}`
@@ -294,7 +303,7 @@ Every segment of training behind these weights (also stored in the safetensors m
 - **Fine-tuning** (shipped config `bundled_fast_acvnet`, below): batch {batch}, random crops with
   scale jitter, vertical flips and mild camera colour jitter; real samples from
   `../shared/data/real_train/` minus the validation scenes, mixed with synthetic ones as the table says.
-- **Reproduce / continue:** `scripts/train_bundled_weights.sh` (resumable; without a run folder it
+{averaging}- **Reproduce / continue:** `scripts/train_bundled_weights.sh` (resumable; without a run folder it
   warm-starts from these weights).
 
 ### Real training data and its licences

@@ -308,6 +308,7 @@ def test_overrides_and_round_trip(tmp_path):
      "labels must differ"),
     ({"init_checkpoint": "bundled"}, "no weights are bundled for 'tiny_test'"),
     ({"stages": []}, "at least one training stage"),
+    ({"ema_decay": 1.0}, "ema_decay must be between 0 and 1"),
     ({"stages": [{"lr_milestones": [10, 5], "loss_weights": [1.0, 0.3]}]}, "increasing positive epochs"),
     ({"stages": [{"warmup_steps": -1, "loss_weights": [1.0, 0.3]}]}, "warmup_steps must be >= 0"),
 ])
@@ -680,3 +681,51 @@ def test_sigkill_mid_epoch_then_resume_continues_the_same_curve(helper, tmp_path
     assert starts[0]["hardware"] == describe_hardware("cpu") and starts[0]["world_size"] == 1
     (segment,) = run_segments(read_run_records(out), 12, stage="tiny", data="synthetic")
     assert segment.steps == 12 and segment.hours > 0
+
+
+class Interrupted(RuntimeError):
+    pass
+
+
+class InterruptAfter(torch.utils.data.Dataset):
+    """``dataset``, raising :class:`Interrupted` from its ``fetches + 1``-th item on (a crash)."""
+
+    def __init__(self, dataset, fetches):
+        self.dataset, self.left = dataset, fetches
+
+    def __len__(self):
+        return len(self.dataset)
+
+    def __getitem__(self, index):
+        self.left -= 1
+        if self.left < 0:
+            raise Interrupted("interrupted")
+        return self.dataset[index]
+
+
+def mean_epe(state, pairs) -> float:
+    model = create_model("tiny_test", max_disp=32)
+    model.load_state_dict(state)
+    model.eval()
+    with torch.no_grad():
+        return float(np.mean([torch.mean(torch.abs(model(l[None], r[None])[0][0] - gt)).item()
+                              for l, r, gt, _ in (pairs[i] for i in range(len(pairs)))]))
+
+
+def test_weight_average_is_what_validation_measures_and_a_resume_continues_it(helper, tmp_path):
+    config = config_from_dict({**TINY_CONFIG, "ema_decay": 0.9})
+    val_set = helper.ShiftedPairs(2, same=True)  # fixed crops: the same pairs at every read
+    result = run_training(config, tmp_path / "reference", train_set=helper.ShiftedPairs(24), val_set=val_set)
+    reference = read_checkpoint(tmp_path / "reference" / "last.ckpt")
+    averaged, raw = reference["model"], reference["train_weights"]
+    assert any(not torch.allclose(averaged[k], raw[k]) for k in raw)
+    assert result["val"]["epe"] == pytest.approx(mean_epe(averaged, val_set), rel=1e-5)
+    assert mean_epe(raw, val_set) != pytest.approx(result["val"]["epe"], rel=1e-3)
+    out = tmp_path / "interrupted"
+    with pytest.raises(Interrupted):  # 5 batches of 4 trained, last.ckpt saved after step 4
+        run_training(config, out, train_set=InterruptAfter(helper.ShiftedPairs(24), 20), val_set=val_set)
+    assert read_checkpoint(out / "last.ckpt")["progress"]["global_step"] == 4
+    run_training(config, out, "auto", train_set=helper.ShiftedPairs(24), val_set=val_set)
+    resumed = read_checkpoint(out / "last.ckpt")
+    for key in ("model", "train_weights"):
+        assert all(torch.allclose(reference[key][k], resumed[key][k], atol=1e-6) for k in raw), key

@@ -116,6 +116,7 @@ class TrainConfig:
     device: str = "auto"
     amp: str = "none"  # "auto": bf16 where native (CUDA, AMX / AVX-512-BF16), else fp32
     grad_clip: float | None = None
+    ema_decay: float | None = None  # validate and keep a moving average of the weights (train/averaging.py)
     sync_bn: bool = False
     freeze_bn: bool = False
     init_checkpoint: str | None = None
@@ -319,6 +320,8 @@ def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainCo
             raise ConfigError(f"{key} must be >= 1 (or null for no limit), got {getattr(config, key)}")
     if config.grad_clip is not None and config.grad_clip <= 0:
         raise ConfigError(f"grad_clip must be > 0 (or null for none), got {config.grad_clip}")
+    if config.ema_decay is not None and not 0 < config.ema_decay < 1:
+        raise ConfigError(f"ema_decay must be between 0 and 1 (or null for none), got {config.ema_decay}")
     _check_runtime(config)
     if not config.stages:
         raise ConfigError("stages must list at least one training stage")

@@ -1,9 +1,11 @@
-"""The training loop: staged schedules, Adam with epoch milestones, AMP, clipping, DDP, resumable.
+"""The training loop: staged schedules, Adam with epoch milestones, AMP, clipping, DDP, an optional
+moving average of the weights, resumable.
 
 Stages run in order; each builds the model in its mode (attention only, frozen attention, complete)
 and starts from the previous stage's weights, loading the keys that match (as the released scripts'
 non-strict ``--loadckpt`` does). A checkpoint holds the model (``{'model': state_dict}``, what the
-registry loads), the optimiser, the AMP scaler, the position (stage, epoch, batch, step), the RNG
+registry loads; with ``ema_decay`` the averaged weights, which validation measures, and the raw
+ones under ``train_weights``), the optimiser, the AMP scaler, the position (stage, epoch, batch, step), the RNG
 states and the config; data order and augmentation are functions of (seed, stage, epoch, index), so
 a resumed run continues the uninterrupted run's curve exactly.
 """
@@ -30,6 +32,7 @@ from ..errors import InputError
 from ..models._checks import padded_size
 from ..precision import cpu_supports_bf16, describe_hardware, prepare_model
 from ..registry import create_model
+from .averaging import WeightAverage, build_weight_average
 from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label, validate_config
 from .data import SeededSamples, as_sample, build_dataset, build_training_set, worker_error_message
 from ..distributed import (
@@ -197,6 +200,7 @@ class Trainer:
         self.resume_state: dict[str, Any] | None = None
         self.carried_state: dict[str, torch.Tensor] | None = None
         self.log = RunLog(self.out_dir, enabled=False)  # replaced by the run's log in fit()
+        self.average: WeightAverage | None = None  # the current stage's, with ema_decay
         self.last_validation: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ public
@@ -269,7 +273,9 @@ class Trainer:
             prepare_model(model, "bf16")
         resuming = self.resume_state is not None and self.progress.weights_stage >= 0
         same_stage = resuming and self.progress.weights_stage == stage_index
-        if resuming:
+        if same_stage and "train_weights" in self.resume_state:
+            model.load_state_dict(self.resume_state["train_weights"])
+        elif resuming:
             load_checkpoint(model, self.resume_path, strict=same_stage)
         elif self.carried_state is not None:
             _load_matching(model, self.carried_state)
@@ -284,6 +290,8 @@ class Trainer:
         model, same_stage = self._build_model(stage_index)
         train_model = wrap_model(model, self.context, sync_bn=config.sync_bn)
         optimizer, scaler = self._optimizer(train_model, stage)
+        self.average = build_weight_average(model, config.ema_decay,
+                                            self.resume_state if same_stage else None)
         if same_stage:
             optimizer.load_state_dict(self.resume_state["optimizer"])
             scaler.load_state_dict(self.resume_state["scaler"])
@@ -297,7 +305,7 @@ class Trainer:
             started = time.time()
             train_stats = self._train_epoch(stage_index, epoch, train_model, optimizer, scaler, weights)
             self.progress.epoch, self.progress.batch = epoch + 1, 0
-            every_val = self._maybe_validate(unwrap_model(train_model), epoch, stage.epochs)
+            every_val = self._maybe_validate(self._validated_model(train_model), epoch, stage.epochs)
             self.last_validation = every_val or self.last_validation
             val = every_val.get("val", {})
             last_epoch = epoch + 1 == stage.epochs
@@ -306,8 +314,13 @@ class Trainer:
                                                self.progress.global_step, train_stats, val,
                                                lr_at_epoch(stage, epoch), time.time() - started,
                                                others={k: v for k, v in every_val.items() if k != "val"}))
-        self.carried_state = {k: v.detach().clone() for k, v in unwrap_model(train_model).state_dict().items()}
+        # The next stage starts from what this one validated (its averaged weights, with ema_decay).
+        self.carried_state = {k: v.detach().clone() for k, v in self._validated_model(train_model).state_dict().items()}
         return val
+
+    def _validated_model(self, train_model: nn.Module) -> nn.Module:
+        """The weights that validation measures and checkpoints hold as ``model``."""
+        return self.average.module if self.average is not None else unwrap_model(train_model)
 
     def _optimizer(self, train_model: nn.Module, stage: StageConfig) -> tuple[torch.optim.Optimizer,
                                                                           torch.amp.GradScaler]:
@@ -357,10 +370,13 @@ class Trainer:
         for left, right, gt in self._batches():
             if self.progress.batch >= total:
                 break
-            lr = lr_at_step(stage, epoch, epoch * total + self.progress.batch)
+            stage_step = epoch * total + self.progress.batch
+            lr = lr_at_step(stage, epoch, stage_step)
             for group in optimizer.param_groups:
                 group["lr"] = lr
             loss, terms, epe = self._step(train_model, optimizer, scaler, weights, left, right, gt)
+            if self.average is not None:
+                self.average.update(unwrap_model(train_model), step=stage_step + 1)
             self.progress.batch += 1
             self.progress.global_step += 1
             sums["loss"] += loss
@@ -488,8 +504,9 @@ class Trainer:
     def _save(self, name: str, train_model: nn.Module, optimizer: torch.optim.Optimizer,
               scaler: torch.amp.GradScaler) -> None:
         if self.context.is_main:
+            averaged = {} if self.average is None else {"train_weights": unwrap_model(train_model).state_dict()}
             save_checkpoint(
-                self.out_dir / name, unwrap_model(train_model),
+                self.out_dir / name, self._validated_model(train_model), **averaged,
                 optimizer=optimizer.state_dict(), scaler=scaler.state_dict(),
                 progress=asdict(self.progress), rng=capture_rng(), config=config_to_dict(self.config),
                 model_name=self.config.model, world_size=self.context.world_size,
