@@ -5,6 +5,7 @@ a temporary folder, also used as the torchrun / subprocess entry point) so each 
 """
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import math
@@ -59,16 +60,11 @@ from acvstereo.train.losses import (
 )
 from acvstereo.train.observe import RunLog, disparity_panels, format_epoch_summary
 from acvstereo.train.lineage import read_run_records, run_segments
-from acvstereo.train.trainer import (
-    Trainer,
-    capture_rng,
-    find_resume_checkpoint,
-    lr_at_epoch,
-    lr_at_step,
-    restore_rng,
-    run_training,
-    training_precision,
-)
+from acvstereo.train.averaging import build_weight_average
+from acvstereo.train.rng import capture_rng, restore_rng
+from acvstereo.train.schedule import lr_at_epoch, lr_at_step
+from acvstereo.train.trainer import Trainer, find_resume_checkpoint, run_training, training_precision
+from acvstereo.train.validation import padded_prediction, validation_metrics
 
 HELPER_SOURCE = '''
 """Stand-in stereo model and dataset for tests/test_train.py; ``python helper.py CFG OUT [RESUME [DELAY]]``."""
@@ -729,3 +725,39 @@ def test_weight_average_is_what_validation_measures_and_a_resume_continues_it(he
     resumed = read_checkpoint(out / "last.ckpt")
     for key in ("model", "train_weights"):
         assert all(torch.allclose(reference[key][k], resumed[key][k], atol=1e-6) for k in raw), key
+
+
+def test_weight_average_warms_up_then_moves_by_one_minus_decay():
+    model = torch.nn.Linear(2, 1)
+    assert build_weight_average(model, None) is None
+    average = build_weight_average(model, 0.9)
+    start = model.weight.detach().clone()
+    with torch.no_grad():
+        model.weight.add_(1.0)
+    average.update(model, step=1)  # the first step copies
+    assert torch.equal(average.module.weight, start + 1.0)
+    with torch.no_grad():
+        model.weight.add_(1.0)
+    average.update(model, step=10**6)  # warmed up: capped at 0.9
+    assert torch.allclose(average.module.weight, start + 1.1)
+    resumed = build_weight_average(model, 0.9, {"model": average.module.state_dict(), "train_weights": {}})
+    assert torch.equal(resumed.module.weight, average.module.weight)
+
+
+class FirstChannel(torch.nn.Module):
+    input_multiple = 8
+
+    def forward(self, left, right):
+        assert left.shape[-2] % 8 == 0 and left.shape[-1] % 8 == 0
+        return [left[:, 0] + right[:, 0]]
+
+
+def test_padded_prediction_crops_the_padding_back_and_validation_averages_per_image():
+    left, right = torch.rand(1, 3, 21, 30), torch.rand(1, 3, 21, 30)
+    prediction = padded_prediction(FirstChannel(), left, right, torch.device("cpu"), contextlib.nullcontext)
+    assert torch.equal(prediction, left[:, 0] + right[:, 0])
+    pairs = [(torch.zeros(3, 8, 16), torch.full((3, 8, 16), float(d)), torch.full((8, 16), 1.0)) for d in (2, 5)]
+    context = DistributedContext()
+    result, panels = validation_metrics(FirstChannel(), pairs, context, device=torch.device("cpu"),
+                                        autocast=contextlib.nullcontext, max_disp=32, pictures=1)
+    assert result["epe"] == pytest.approx((1 + 4) / 2) and len(panels) == 1

@@ -13,15 +13,12 @@ from __future__ import annotations
 
 import contextlib
 import math
-import random
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-import numpy as np
 import torch
-import torch.nn.functional as F
 import yaml
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
@@ -29,25 +26,26 @@ from torch.utils.data import DataLoader, Dataset
 from .. import metrics
 from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from ..errors import InputError
-from ..models._checks import padded_size
 from ..precision import cpu_supports_bf16, describe_hardware, prepare_model
 from ..registry import create_model
 from .averaging import WeightAverage, build_weight_average
 from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label, validate_config
-from .data import SeededSamples, as_sample, build_dataset, build_training_set, worker_error_message
+from .data import SeededSamples, build_dataset, build_training_set, worker_error_message
 from ..distributed import (
     DistributedContext,
     all_reduce_sum,
     barrier,
-    gather_objects,
     init_distributed,
     shutdown_distributed,
 )
 from .distributed import ResumableDistributedSampler, unwrap_model, wrap_model
 from .losses import default_loss_weights, multi_output_loss
-from .observe import RunLog, disparity_panels, format_epoch_summary
+from .observe import RunLog, format_epoch_summary
+from .rng import capture_rng, restore_rng, seed_everything
+from .schedule import lr_at_epoch, lr_at_step
+from .validation import validation_metrics
 
-__all__ = ["Progress", "Trainer", "lr_at_epoch", "lr_at_step", "find_resume_checkpoint", "training_precision", "run_training"]
+__all__ = ["Progress", "Trainer", "find_resume_checkpoint", "training_precision", "run_training"]
 
 LAST = "last.ckpt"
 BEST = "best.ckpt"
@@ -87,23 +85,6 @@ def training_precision(amp: str, device: torch.device) -> tuple[str, bool, str]:
     return amp, True, f"{amp} autocast ({kind}) + channels-last on {device.type}"
 
 
-def lr_at_epoch(stage: StageConfig, epoch: int) -> float:
-    """The learning rate of 0-based ``epoch``: ``lr * lr_gamma ** (milestones <= epoch)``.
-
-    The released ``adjust_learning_rate`` rule; being a function of the epoch, it needs no state.
-    """
-    return stage.lr * stage.lr_gamma ** sum(epoch >= milestone for milestone in stage.lr_milestones)
-
-
-def lr_at_step(stage: StageConfig, epoch: int, stage_step: int) -> float:
-    """:func:`lr_at_epoch`, ramped linearly over the stage's first ``warmup_steps`` optimiser steps
-    (``stage_step`` is 0-based within the stage): a fresh Adam started from trained weights (a warm
-    start) otherwise takes full-size first steps (measured: the bundled recipe's real-scene
-    validation EPE went 1.23 → 1.54 px over the first 250 steps of a warm start at lr 5e-4)."""
-    ramp = min(1.0, (stage_step + 1) / stage.warmup_steps) if stage.warmup_steps else 1.0
-    return lr_at_epoch(stage, epoch) * ramp
-
-
 def find_resume_checkpoint(resume: str | None, out_dir: Path) -> Path | None:
     """The checkpoint ``--resume`` names: a path, ``auto`` (``OUT/last.ckpt`` if present) or None."""
     if resume is None:
@@ -115,36 +96,6 @@ def find_resume_checkpoint(resume: str | None, out_dir: Path) -> Path | None:
     if not path.is_file():
         raise CheckpointError(f"--resume: checkpoint not found: {path}")
     return path
-
-
-def capture_rng() -> dict[str, Any]:
-    """Torch, numpy, python (and CUDA) RNG states as plain tensors/lists (``weights_only``-safe)."""
-    kind, keys, pos, has_gauss, gauss = np.random.get_state()
-    state = {
-        "torch": torch.get_rng_state(),
-        "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss)],
-        "python": list(random.getstate()),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def restore_rng(state: dict[str, Any]) -> None:
-    """Undo :func:`capture_rng`."""
-    torch.set_rng_state(state["torch"])
-    kind, keys, pos, has_gauss, gauss = state["numpy"]
-    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
-    version, internal, gauss_next = state["python"]
-    random.setstate((version, tuple(internal), gauss_next))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
-def _seed_everything(seed: int) -> None:
-    torch.manual_seed(seed)
-    np.random.seed(seed)
-    random.seed(seed)
 
 
 def _freeze_batchnorm(model: nn.Module) -> None:
@@ -227,7 +178,7 @@ class Trainer:
     def _start(self, resume: Path | None) -> None:
         if resume is None:
             self._check_fresh_out_dir()
-            _seed_everything(self.config.seed)
+            seed_everything(self.config.seed)
         else:
             self._restore(resume)
         if self.context.is_main:
@@ -452,36 +403,14 @@ class Trainer:
         """Per-image mean EPE/D1/thresN over a validation set (the first one by default), shared across
         processes and logged under ``label``."""
         dataset = dataset if dataset is not None else self.val_sets[0][1]
-        model.eval()
-        limit = min(len(dataset), self.config.val_max_samples or len(dataset))
-        tallies, pictures = [], []
-        with torch.no_grad():
-            for index in range(self.context.rank, limit, self.context.world_size):
-                left, right, gt = as_sample(dataset[index])
-                prediction = self._predict(model, left[None], right[None])[0].cpu()
-                tallies.append(metrics.standard_tally(prediction, gt, max_disp=self.config.max_disp))
-                if self.context.is_main and len(pictures) < self.config.log_images:
-                    pictures.append(disparity_panels(prediction, gt))
-        accumulator = metrics.MetricAccumulator()
-        for tally in (t for rank_tallies in gather_objects(tallies, self.context) for t in rank_tallies):
-            accumulator.add(tally)
-        result = accumulator.per_image_mean()
+        result, pictures = validation_metrics(
+            model, dataset, self.context, device=self.device, autocast=self._autocast,
+            max_disp=self.config.max_disp, limit=self.config.val_max_samples, pictures=self.config.log_images)
         step = self.progress.global_step
         self.log.scalars(label, result, step)
         for i, panels in enumerate(pictures):
             self.log.images(f"{label}{i}", panels, step)
         return result
-
-    def _predict(self, model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        """Eval prediction, zero-padded on the top and right to the model's multiple (as the KITTI
-        scripts pad) and cropped back."""
-        height, width = left.shape[-2:]
-        padded_h, padded_w = padded_size(height, width, getattr(model, "input_multiple", 1))
-        pad = (0, padded_w - width, padded_h - height, 0)
-        left, right = (F.pad(t, pad).to(self.device) for t in (left, right))
-        with self._autocast():
-            prediction = model(left, right)[0].float()
-        return prediction[:, padded_h - height:, :width]
 
     # ------------------------------------------------------------------ checkpoints
 
