@@ -17,7 +17,8 @@ from pathlib import Path
 import torch
 
 from acvstereo.registry import create_model
-from acvstereo.train.config import load_config, validate_config
+from acvstereo.train.checks import validate_config
+from acvstereo.train.config import load_config
 from acvstereo.distributed import DistributedContext
 from acvstereo.train.trainer import Trainer, run_training
 

@@ -84,7 +84,8 @@ def test_other_models_use_their_own_weights():
 
 
 def test_configured_weights_must_match_the_models_outputs():
-    from acvstereo.train.config import ConfigError, validate_config
+    from acvstereo.train.checks import validate_config
+    from acvstereo.train.config import ConfigError
 
     config = config_from_dict({"model": "fast_cascade_hg1", "max_disp": 96,
                                "stages": [{"loss_weights": [1.0, 0.3]}]})

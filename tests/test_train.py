@@ -37,8 +37,8 @@ from acvstereo.train.config import (
     load_config,
     resolve_config_path,
     shipped_configs,
-    validate_config,
 )
+from acvstereo.train.checks import validate_config
 from acvstereo.train.data import (
     MixedDataset,
     SeededSamples,

@@ -15,7 +15,8 @@ from torch.utils.data import Dataset
 
 from ..distributed import DistributedContext
 from ..precision import describe_hardware
-from .config import config_from_dict, validate_config
+from .checks import validate_config
+from .config import config_from_dict
 from .trainer import Trainer
 
 __all__ = ["TRAIN_PRECISIONS", "benchmark_train_step"]

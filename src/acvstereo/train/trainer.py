@@ -29,7 +29,8 @@ from ..errors import InputError
 from ..precision import cpu_supports_bf16, describe_hardware, prepare_model
 from ..registry import create_model
 from .averaging import WeightAverage, build_weight_average
-from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label, validate_config
+from .checks import validate_config
+from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label
 from .data import SeededSamples, build_dataset, build_training_set, worker_error_message
 from ..distributed import (
     DistributedContext,
