@@ -24,7 +24,7 @@ import torch
 import yaml
 
 from acvstereo.checkpoint import read_checkpoint, read_state_dict
-from acvstereo.precision import describe_hardware
+from acvstereo.precision import describe_hardware, training_precision
 from acvstereo.cli import main as cli_main
 from acvstereo.registry import create_model
 from acvstereo.train.config import (
@@ -63,7 +63,7 @@ from acvstereo.train.lineage import read_run_records, run_segments
 from acvstereo.train.averaging import build_weight_average
 from acvstereo.train.rng import capture_rng, restore_rng
 from acvstereo.train.schedule import lr_at_epoch, lr_at_step
-from acvstereo.train.trainer import Trainer, find_resume_checkpoint, run_training, training_precision
+from acvstereo.train.trainer import Trainer, find_resume_checkpoint, run_training
 from acvstereo.train.validation import padded_prediction, validation_metrics
 
 HELPER_SOURCE = '''
@@ -426,7 +426,7 @@ def test_weighted_training_sets_mix_at_their_ratio():
     ("auto", False, "cuda", ("bf16", True)),
 ])
 def test_training_precision_is_bf16_where_native_and_channels_last_on_cpu(monkeypatch, amp, native, device, expected):
-    monkeypatch.setattr("acvstereo.train.trainer.cpu_supports_bf16", lambda: native)
+    monkeypatch.setattr("acvstereo.precision.cpu_supports_bf16", lambda: native)
     chosen, channels_last, note = training_precision(amp, torch.device(device))
     assert (chosen, channels_last) == expected
     assert ("channels-last" in note) is channels_last and device in note
@@ -434,7 +434,7 @@ def test_training_precision_is_bf16_where_native_and_channels_last_on_cpu(monkey
 
 
 def test_amp_auto_trains_in_the_chosen_layout_and_says_so(helper, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr("acvstereo.train.trainer.cpu_supports_bf16", lambda: True)
+    monkeypatch.setattr("acvstereo.precision.cpu_supports_bf16", lambda: True)
     config = config_from_dict({**TINY_CONFIG, "amp": "auto", "device": "cpu", "steps_per_epoch": 1,
                                "save_every_steps": 0, "stages": [{"epochs": 1, "loss_weights": [1.0, 0.3]}]})
     trainer = Trainer(config, tmp_path / "run", DistributedContext(), train_set=helper.ShiftedPairs(8))

@@ -27,6 +27,7 @@ from torch import nn
 from .fusion import CONVOLUTION_TYPES, fold_batchnorm, fuse_conv_activation
 
 __all__ = [
+    "training_precision",
     "PRECISIONS",
     "cpu_supports_bf16",
     "describe_hardware",
@@ -109,6 +110,27 @@ def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str
         RuntimeWarning, stacklevel=2,
     )
     return "fp32-fast"
+
+
+def training_precision(amp: str, device: torch.device) -> tuple[str, bool, str]:
+    """``(amp, channels_last, description)`` that a run with config ``amp`` uses on ``device``.
+
+    ``auto`` is bf16 where bf16 is computed natively (CUDA, or a CPU with AMX / AVX-512-BF16) and fp32
+    elsewhere. Reduced precisions, and fp32 on a CPU, run in the channels-last layout, whose oneDNN
+    kernels are the fast ones (what ``prepare_model(..., "bf16")`` does for inference; in fp32 a
+    Fast-ACVNet step at batch 2, 256x512 on 2 AVX2 cores of an AMD EPYC without native bf16 took
+    2.38 → 1.93 s, medians of three alternating runs); an explicit ``bf16`` on a CPU without native
+    bf16 is emulated (slower than fp32; the config check warns).
+    """
+    native = device.type == "cuda" or cpu_supports_bf16()
+    if amp == "auto":
+        amp = "bf16" if native else "none"
+    if amp == "none":
+        channels_last = device.type == "cpu"
+        layout = " + channels-last" if channels_last else ""
+        return amp, channels_last, f"fp32{layout} on {device.type}" + ("" if native else " (no native bf16 here)")
+    kind = "native" if native else "emulated"
+    return amp, True, f"{amp} autocast ({kind}) + channels-last on {device.type}"
 
 
 def available_precisions(device: torch.device | str = "cpu") -> list[str]:

@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader, Dataset
 from .. import metrics
 from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from ..errors import InputError
-from ..precision import cpu_supports_bf16, describe_hardware, prepare_model
+from ..precision import describe_hardware, prepare_model, training_precision
 from ..registry import create_model
 from .averaging import WeightAverage, build_weight_average
 from .checks import validate_config
@@ -46,7 +46,7 @@ from .rng import capture_rng, restore_rng, seed_everything
 from .schedule import lr_at_epoch, lr_at_step
 from .validation import validation_metrics
 
-__all__ = ["Progress", "Trainer", "find_resume_checkpoint", "training_precision", "run_training"]
+__all__ = ["Progress", "Trainer", "find_resume_checkpoint", "run_training"]
 
 LAST = "last.ckpt"
 BEST = "best.ckpt"
@@ -63,27 +63,6 @@ class Progress:
     global_step: int = 0
     best_epe: float = math.inf
     weights_stage: int = -1  # the stage whose training produced the weights (-1: none yet)
-
-
-def training_precision(amp: str, device: torch.device) -> tuple[str, bool, str]:
-    """``(amp, channels_last, description)`` that a run with config ``amp`` uses on ``device``.
-
-    ``auto`` is bf16 where bf16 is computed natively (CUDA, or a CPU with AMX / AVX-512-BF16) and fp32
-    elsewhere. Reduced precisions, and fp32 on a CPU, run in the channels-last layout, whose oneDNN
-    kernels are the fast ones (what ``prepare_model(..., "bf16")`` does for inference; in fp32 a
-    Fast-ACVNet step at batch 2, 256x512 on 2 AVX2 cores of an AMD EPYC without native bf16 took
-    2.38 → 1.93 s, medians of three alternating runs); an explicit ``bf16`` on a CPU without native
-    bf16 is emulated (slower than fp32; the config check warns).
-    """
-    native = device.type == "cuda" or cpu_supports_bf16()
-    if amp == "auto":
-        amp = "bf16" if native else "none"
-    if amp == "none":
-        channels_last = device.type == "cpu"
-        layout = " + channels-last" if channels_last else ""
-        return amp, channels_last, f"fp32{layout} on {device.type}" + ("" if native else " (no native bf16 here)")
-    kind = "native" if native else "emulated"
-    return amp, True, f"{amp} autocast ({kind}) + channels-last on {device.type}"
 
 
 def find_resume_checkpoint(resume: str | None, out_dir: Path) -> Path | None:
