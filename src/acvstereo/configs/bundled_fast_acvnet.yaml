@@ -8,7 +8,7 @@
 # showed v2 far better (from scratch, 1000 steps: real val EPE 4.64 vs 8.29, Motorcycle 3.03 vs 6.27),
 # and its share went from 25 % to 35 % then, against over-fitting the 27 real training scenes. The
 # synthetic validation set stays v1, for one curve.
-# ema_decay: validation and best.ckpt use a moving average of the weights (added at step 2,250 of the
+# ema_decay: validation and best.ckpt use a moving average of the weights (added at step 2,300 of the
 # seventh session's run, whose real-scene validation EPE swung 1.2-1.6 px between checkpoints at batch 4).
 # amp: auto = bf16 autocast + channels-last where bf16 is native (AMX / CUDA), else fp32.
 # Reproduce / continue:  scripts/train_bundled_weights.sh   (resumable: --resume auto)
