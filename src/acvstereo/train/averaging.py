@@ -13,9 +13,11 @@ from typing import Any, Mapping
 from timm.utils import ModelEmaV3
 from torch import nn
 
-__all__ = ["WeightAverage", "build_weight_average"]
+__all__ = ["TRAIN_WEIGHTS", "WeightAverage", "build_weight_average"]
 
 WeightAverage = ModelEmaV3
+# The checkpoint entry of the raw (trained) weights when ``model`` holds their average.
+TRAIN_WEIGHTS = "train_weights"
 
 
 def build_weight_average(model: nn.Module, decay: float | None,
@@ -25,6 +27,6 @@ def build_weight_average(model: nn.Module, decay: float | None,
     if decay is None:
         return None
     average = ModelEmaV3(model, decay=decay, use_warmup=True, warmup_power=0.75)
-    if resume_state is not None and "train_weights" in resume_state:
+    if resume_state is not None and TRAIN_WEIGHTS in resume_state:
         average.module.load_state_dict(resume_state["model"])
     return average

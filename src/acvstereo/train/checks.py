@@ -32,7 +32,6 @@ DEVICES = ("auto", "cpu", "cuda")
 SIZED_DATASETS = ("folder", "list")
 
 
-
 def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainConfig:
     """Raise :class:`ConfigError` for the first value that would make training fail; return ``config``.
 

@@ -28,7 +28,7 @@ from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save
 from ..errors import InputError
 from ..precision import describe_hardware, prepare_model, training_precision
 from ..registry import create_model
-from .averaging import WeightAverage, build_weight_average
+from .averaging import TRAIN_WEIGHTS, WeightAverage, build_weight_average
 from .checks import validate_config
 from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label
 from .data import SeededSamples, build_dataset, build_training_set, worker_error_message
@@ -204,8 +204,8 @@ class Trainer:
             prepare_model(model, "bf16")
         resuming = self.resume_state is not None and self.progress.weights_stage >= 0
         same_stage = resuming and self.progress.weights_stage == stage_index
-        if same_stage and "train_weights" in self.resume_state:
-            model.load_state_dict(self.resume_state["train_weights"])
+        if same_stage and TRAIN_WEIGHTS in self.resume_state:
+            model.load_state_dict(self.resume_state[TRAIN_WEIGHTS])
         elif resuming:
             load_checkpoint(model, self.resume_path, strict=same_stage)
         elif self.carried_state is not None:
@@ -413,7 +413,7 @@ class Trainer:
     def _save(self, name: str, train_model: nn.Module, optimizer: torch.optim.Optimizer,
               scaler: torch.amp.GradScaler) -> None:
         if self.context.is_main:
-            averaged = {} if self.average is None else {"train_weights": unwrap_model(train_model).state_dict()}
+            averaged = {} if self.average is None else {TRAIN_WEIGHTS: unwrap_model(train_model).state_dict()}
             save_checkpoint(
                 self.out_dir / name, self._validated_model(train_model), **averaged,
                 optimizer=optimizer.state_dict(), scaler=scaler.state_dict(),
