@@ -23,7 +23,7 @@ import pytest
 import torch
 import yaml
 
-from acvstereo.checkpoint import read_checkpoint, read_state_dict
+from acvstereo.checkpoint import read_checkpoint, read_state_dict, save_checkpoint
 from acvstereo.precision import describe_hardware, training_precision
 from acvstereo.cli import main as cli_main
 from acvstereo.registry import create_model
@@ -63,7 +63,7 @@ from acvstereo.train.lineage import read_run_records, run_segments
 from acvstereo.train.averaging import build_weight_average
 from acvstereo.train.rng import capture_rng, restore_rng
 from acvstereo.train.schedule import lr_at_epoch, lr_at_step
-from acvstereo.train.trainer import Trainer, find_resume_checkpoint, run_training
+from acvstereo.train.trainer import Progress, Trainer, find_resume_checkpoint, run_training
 from acvstereo.train.validation import padded_prediction, validation_metrics
 
 HELPER_SOURCE = '''
@@ -307,6 +307,12 @@ def test_overrides_and_round_trip(tmp_path):
     ({"ema_decay": 1.0}, "ema_decay must be between 0 and 1"),
     ({"stages": [{"lr_milestones": [10, 5], "loss_weights": [1.0, 0.3]}]}, "increasing positive epochs"),
     ({"stages": [{"warmup_steps": -1, "loss_weights": [1.0, 0.3]}]}, "warmup_steps must be >= 0"),
+    ({"select": {"metric": "thres2"}}, "select needs val_data"),
+    ({"val_data": {"label": "a"}, "select": {"metric": "bad2"}},
+     "select.metric must be one of epe, d1, thres1, thres2, thres3, thres4, thres5, got 'bad2'"),
+    ({"val_data": [{"label": "kitti"}, {"label": "eth3d"}], "select": {"labels": ["kiti"]}},
+     "select.labels: no val_data entry has label 'kiti', did you mean 'kitti'"),
+    ({"val_data": {"label": "a"}, "select": {"labels": ["a", "a"]}}, "select.labels must name different"),
 ])
 def test_bad_configs_fail_before_training(helper, changes, message):
     raw = {**json.loads(json.dumps(TINY_CONFIG)), **changes}
@@ -456,6 +462,59 @@ def test_several_validation_sets_are_logged_under_their_labels(helper, tmp_path)
     assert "thres2" in train_records(tmp_path / "run", "val_other")[1]
     summary = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert any("val_other EPE" in r.get("text", "") for r in summary)
+
+
+SELECT_CONFIG = {**TINY_CONFIG, "steps_per_epoch": 1, "save_every_steps": 0,
+                 "stages": [{"epochs": 3, "loss_weights": [1.0, 0.3]}],
+                 "val_data": [{"label": "a", "options": {"n": 1, "size": [32, 64]}},
+                              {"label": "b", "options": {"n": 1, "size": [32, 64]}}]}
+
+
+def scripted_validations(monkeypatch, results: list[dict[str, dict[str, float]]]) -> None:
+    """``Trainer.validate_all`` returns ``results`` in turn (one per validation) instead of measuring."""
+    queue = iter(results)
+    monkeypatch.setattr(Trainer, "validate_all", lambda self, model: next(queue))
+
+
+@pytest.mark.parametrize("select, scores, best_step", [
+    (None, [1.0, 2.0, 3.0], 1),  # today's rule: the first set's EPE
+    ({"metric": "thres2"}, [10.0, 20.0, 5.0], 3),  # the first set's bad-2
+    ({"metric": "thres2", "labels": ["a", "b"]}, [50.0, 30.0, math.nan], 2),  # the mean over a and b
+])
+def test_best_checkpoint_has_the_lowest_selection_score(helper, tmp_path, monkeypatch, select, scores, best_step):
+    scripted_validations(monkeypatch, [
+        {"val": {"epe": 1.0, "thres2": 10.0}, "val_b": {"epe": 1.0, "thres2": 90.0}},
+        {"val": {"epe": 2.0, "thres2": 20.0}, "val_b": {"epe": 2.0, "thres2": 40.0}},
+        {"val": {"epe": 3.0, "thres2": 5.0}, "val_b": {"epe": 3.0, "thres2": math.nan}},
+    ])
+    config = load_config(write_config(tmp_path, **{**SELECT_CONFIG, "select": select}))
+    run_training(config, tmp_path / "run", train_set=helper.ShiftedPairs(4))
+    best = read_checkpoint(tmp_path / "run" / "best.ckpt")["progress"]
+    assert best["global_step"] == best_step and best["best_score"] == scores[best_step - 1]
+    logged = [record["select"] for _, record in sorted(train_records(tmp_path / "run", "select").items())]
+    np.testing.assert_equal(logged, scores)
+
+
+def test_selected_sets_must_be_among_the_runs_validation_sets(helper, tmp_path):
+    config = config_from_dict({**SELECT_CONFIG, "select": {"labels": ["a", "b"]}})
+    with pytest.raises(ValueError, match=r"the validation sets \['val_b'\] are not among this run's \(val\)"):
+        Trainer(config, tmp_path, DistributedContext(), train_set=helper.ShiftedPairs(4),
+                val_set=helper.ShiftedPairs(2))
+
+
+def test_a_checkpoint_of_the_old_progress_layout_resumes_with_its_best_epe(helper, tmp_path, monkeypatch):
+    scripted_validations(monkeypatch, [{"val": {"epe": 2.0}}, {"val": {"epe": 3.0}}])
+    config = config_from_dict({**SELECT_CONFIG, "stages": [{"epochs": 2, "loss_weights": [1.0, 0.3]}]})
+    out = tmp_path / "run"
+    with pytest.raises(Interrupted):  # epoch 1 (one batch of 4) done and saved, epoch 2 not
+        run_training(config, out, train_set=InterruptAfter(helper.ShiftedPairs(4), 4))
+    state = read_checkpoint(out / "last.ckpt")
+    state["progress"]["best_epe"] = state["progress"].pop("best_score")
+    save_checkpoint(out / "last.ckpt", state.pop("model"), **state)
+    run_training(config, out, "auto", train_set=helper.ShiftedPairs(4))
+    assert read_checkpoint(out / "last.ckpt")["progress"]["best_score"] == 2.0
+    assert read_checkpoint(out / "best.ckpt")["progress"]["global_step"] == 1  # 3.0 did not beat 2.0
+    assert Progress.from_state({"global_step": 7, "best_epe": 1.5}) == Progress(global_step=7, best_score=1.5)
 
 
 def test_init_checkpoint_bundled_is_the_package_weights():

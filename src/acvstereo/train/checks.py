@@ -7,6 +7,7 @@ import warnings
 from pathlib import Path
 from typing import Iterable
 
+from ..metrics import STANDARD_THRESHOLDS
 from .config import (
     BUNDLED,
     SYNTHETIC,
@@ -30,6 +31,8 @@ AMP_MODES = ("none", "auto", "bf16", "fp16")
 DEVICES = ("auto", "cpu", "cuda")
 # Datasets of users' own files, whose image sizes are only known by reading them.
 SIZED_DATASETS = ("folder", "list")
+# The keys of acvstereo.metrics.standard_tally, what every validation returns.
+SELECT_METRICS = ("epe", "d1", *(f"thres{t}" for t in STANDARD_THRESHOLDS))
 
 
 def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainConfig:
@@ -60,6 +63,7 @@ def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainCo
     labels = [val_label(data, i) for i, data in enumerate(config.val_data or ())]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"val_data labels must differ, got {labels}")
+    _check_select(config)
     if check_paths and config.init_checkpoint:
         init = init_checkpoint_path(config)
         if not init.is_file():
@@ -67,6 +71,27 @@ def validate_config(config: TrainConfig, *, check_paths: bool = True) -> TrainCo
                               + (f" (no weights are bundled for {config.model!r})"
                                  if config.init_checkpoint == BUNDLED else ""))
     return config
+
+
+def _check_select(config: TrainConfig) -> None:
+    select = config.select
+    if select is None:
+        return
+    if not config.val_data:
+        raise ConfigError("select needs val_data: it chooses best.ckpt among validation results")
+    if select.metric not in SELECT_METRICS:
+        raise ConfigError(f"select.metric must be one of {', '.join(SELECT_METRICS)}, got "
+                          f"{select.metric!r}{suggest(select.metric, SELECT_METRICS)}")
+    if select.labels is None:
+        return
+    if not select.labels or len(set(select.labels)) != len(select.labels):
+        raise ConfigError(f"select.labels must name different validation sets (or be null for the "
+                          f"first one), got {select.labels}")
+    known = [data.label for data in config.val_data if data.label is not None]
+    for label in select.labels:
+        if label not in known:
+            raise ConfigError(f"select.labels: no val_data entry has label {label!r}{suggest(label, known)}; "
+                              f"labels: {', '.join(known) or 'none'}")
 
 
 def _check_model(config: TrainConfig) -> None:

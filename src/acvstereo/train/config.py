@@ -19,6 +19,7 @@ from ..errors import AcvStereoError
 __all__ = [
     "ConfigError",
     "DataConfig",
+    "SelectConfig",
     "StageConfig",
     "TrainConfig",
     "shipped_configs",
@@ -28,6 +29,7 @@ __all__ = [
     "load_config",
     "config_to_dict",
     "val_label",
+    "selected_val_labels",
     "init_checkpoint_path",
 ]
 
@@ -86,10 +88,21 @@ class StageConfig:
 
 
 @dataclass
+class SelectConfig:
+    """What selects ``best.ckpt``: the mean of ``metric`` (a :func:`acvstereo.metrics.standard_tally`
+    key; lower is better) over the validation sets whose ``label`` is in ``labels`` (None: the first
+    validation set only)."""
+
+    metric: str = "epe"
+    labels: list[str] | None = None
+
+
+@dataclass
 class TrainConfig:
     """Everything a training run needs. ``batch_size`` is the global batch (split over processes);
     ``train_data`` lists datasets that are concatenated or, with weights, mixed (a single mapping is
-    a list of one); ``val_data`` lists validation sets (the first one selects ``best.ckpt``)."""
+    a list of one); ``val_data`` lists validation sets; ``select`` chooses what keeps ``best.ckpt``
+    (None: the first validation set's EPE)."""
 
     model: str
     stages: list[StageConfig]
@@ -97,6 +110,7 @@ class TrainConfig:
     max_disp: int = 192
     model_options: dict[str, Any] = field(default_factory=dict)
     val_data: list[DataConfig] | None = None
+    select: SelectConfig | None = None
     batch_size: int = 4
     num_workers: int = 0
     steps_per_epoch: int | None = None
@@ -313,3 +327,11 @@ def val_label(data: DataConfig, index: int) -> str:
     if index == 0:
         return "val"
     return f"val_{data.label or index}"
+
+
+def selected_val_labels(config: TrainConfig) -> list[str]:
+    """The log labels (:func:`val_label`) of the validation sets that ``select`` averages."""
+    if config.select is None or config.select.labels is None:
+        return ["val"]
+    logged = {data.label: val_label(data, i) for i, data in enumerate(config.val_data or ())}
+    return [logged[label] for label in config.select.labels]

@@ -16,7 +16,7 @@ import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import torch
 import yaml
@@ -30,7 +30,15 @@ from ..precision import describe_hardware, prepare_model, training_precision
 from ..registry import create_model
 from .averaging import TRAIN_WEIGHTS, WeightAverage, build_weight_average
 from .checks import validate_config
-from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path, val_label
+from .config import (
+    SelectConfig,
+    StageConfig,
+    TrainConfig,
+    config_to_dict,
+    init_checkpoint_path,
+    selected_val_labels,
+    val_label,
+)
 from .data import SeededSamples, build_dataset, build_training_set, worker_error_message
 from ..distributed import (
     DistributedContext,
@@ -46,7 +54,7 @@ from .rng import capture_rng, restore_rng, seed_everything
 from .schedule import lr_at_epoch, lr_at_step
 from .validation import validation_metrics
 
-__all__ = ["Progress", "Trainer", "find_resume_checkpoint", "run_training"]
+__all__ = ["Progress", "Trainer", "find_resume_checkpoint", "run_training", "selection_score"]
 
 LAST = "last.ckpt"
 BEST = "best.ckpt"
@@ -55,14 +63,30 @@ AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
 @dataclass
 class Progress:
-    """Where a run is: ``batch`` batches of epoch ``epoch`` of stage ``stage`` are done."""
+    """Where a run is: ``batch`` batches of epoch ``epoch`` of stage ``stage`` are done;
+    ``best_score``: the stage's best selection score so far (what ``best.ckpt`` holds)."""
 
     stage: int = 0
     epoch: int = 0
     batch: int = 0
     global_step: int = 0
-    best_epe: float = math.inf
+    best_score: float = math.inf
     weights_stage: int = -1  # the stage whose training produced the weights (-1: none yet)
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> Progress:
+        """The progress a checkpoint saved; older checkpoints name the best score ``best_epe``."""
+        state = dict(state)
+        if "best_epe" in state:
+            state["best_score"] = state.pop("best_epe")
+        return cls(**state)
+
+
+def selection_score(validation: Mapping[str, Mapping[str, float]], labels: Sequence[str], metric: str) -> float:
+    """The mean of ``metric`` over the validation sets ``labels`` (lower is better); NaN if any is
+    NaN or missing, so that such a validation never selects."""
+    values = [validation.get(label, {}).get(metric, math.nan) for label in labels]
+    return sum(values) / len(values)
 
 
 def find_resume_checkpoint(resume: str | None, out_dir: Path) -> Path | None:
@@ -126,6 +150,12 @@ class Trainer:
         self.loader = DataLoader(self.train_set, batch_size=self.rank_batch, sampler=self.sampler,
                                  num_workers=config.num_workers, drop_last=True,
                                  pin_memory=self.device.type == "cuda")
+        self.select = config.select or SelectConfig()
+        self.select_labels = selected_val_labels(config)
+        missing = sorted(set(self.select_labels) - {label for label, _ in self.val_sets})
+        if self.val_sets and missing:
+            raise ValueError(f"select: the validation sets {missing} are not among this run's "
+                             f"({', '.join(label for label, _ in self.val_sets)})")
         self.progress = Progress()
         self.resume_path: Path | None = None
         self.resume_state: dict[str, Any] | None = None
@@ -186,7 +216,7 @@ class Trainer:
         if "progress" not in state:
             raise CheckpointError(f"{path} is not a training checkpoint (no 'progress'); use it as "
                                   f"init_checkpoint instead")
-        self.progress = Progress(**state["progress"])
+        self.progress = Progress.from_state(state["progress"])
         saved_world = int(state.get("world_size", 1))
         if self.progress.batch and saved_world != self.context.world_size:
             raise ValueError(f"{path} was saved mid-epoch by {saved_world} processes; resume it with "
@@ -227,7 +257,7 @@ class Trainer:
             optimizer.load_state_dict(self.resume_state["optimizer"])
             scaler.load_state_dict(self.resume_state["scaler"])
         else:
-            self.progress.best_epe = math.inf  # best.ckpt tracks the best of the current stage
+            self.progress.best_score = math.inf  # best.ckpt tracks the best of the current stage
         self.resume_state = None
         self.progress.weights_stage = stage_index
         weights = self._loss_weights(stage, model)
@@ -240,7 +270,7 @@ class Trainer:
             self.last_validation = every_val or self.last_validation
             val = every_val.get("val", {})
             last_epoch = epoch + 1 == stage.epochs
-            self._epoch_checkpoints(train_model, optimizer, scaler, val, epoch, last_epoch)
+            self._epoch_checkpoints(train_model, optimizer, scaler, self._score(every_val), epoch, last_epoch)
             self.log.line(format_epoch_summary(stage.name, epoch + 1, stage.epochs,
                                                self.progress.global_step, train_stats, val,
                                                lr_at_epoch(stage, epoch), time.time() - started,
@@ -379,6 +409,15 @@ class Trainer:
         """:meth:`validate` on every validation set: ``{label: metrics}`` (first label ``val``)."""
         return {label: self.validate(model, dataset, label) for label, dataset in self.val_sets}
 
+    def _score(self, validation: Mapping[str, Mapping[str, float]]) -> float:
+        """The selection score of one :meth:`validate_all` result, logged as ``select``; NaN when
+        nothing was validated."""
+        if not validation:
+            return math.nan
+        score = selection_score(validation, self.select_labels, self.select.metric)
+        self.log.scalars("select", {"select": score}, self.progress.global_step)
+        return score
+
     def validate(self, model: nn.Module, dataset: Dataset | None = None, label: str = "val") -> dict[str, float]:
         """Per-image mean EPE/D1/thresN over a validation set (the first one by default), shared across
         processes and logged under ``label``."""
@@ -395,12 +434,11 @@ class Trainer:
     # ------------------------------------------------------------------ checkpoints
 
     def _epoch_checkpoints(self, train_model: nn.Module, optimizer: torch.optim.Optimizer,
-                           scaler: torch.amp.GradScaler, val: dict[str, float], epoch: int,
+                           scaler: torch.amp.GradScaler, score: float, epoch: int,
                            last_epoch: bool) -> None:
         stage = self.config.stages[self.progress.stage]
-        epe = val.get("epe", math.nan)
-        if not math.isnan(epe) and epe < self.progress.best_epe:
-            self.progress.best_epe = epe
+        if not math.isnan(score) and score < self.progress.best_score:
+            self.progress.best_score = score
             self._save(BEST, train_model, optimizer, scaler)
         every = self.config.keep_every_epochs
         if (every and (epoch + 1) % every == 0) or last_epoch:
