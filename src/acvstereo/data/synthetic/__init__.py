@@ -12,12 +12,13 @@ Two generators (``generator=`` of :func:`generate_pair`, :func:`random_scene`, :
 * ``"v2"`` (default): every surface textured (:mod:`.patterns`), a slanted / curved background and
   10–60 overlapping objects spreading over the whole disparity range (:mod:`.layout`), and a
   realistic shared camera with small left/right differences (:mod:`.camera`). See docs/synthetic.md.
+  ``layout="driving"`` makes streets seen from a car-mounted camera instead (:mod:`.driving`).
 * ``"v1"``: the original scenes, reproduced exactly (:mod:`.layout_v1`, :mod:`.patterns_v1`).
 """
 from __future__ import annotations
 
 from .dataset import SyntheticStereo
-from .pairs import GENERATORS, generate_pair, make_texture, random_scene
+from .pairs import GENERATORS, LAYOUTS, generate_pair, make_texture, random_scene
 from .patterns_v1 import COLOR_PHOTOS, GRAY_PHOTOS
 from .scene import VIEWS, Layer, StereoScene
 from .shapes import Blob, Ellipse, Everywhere, Holed, Polygon, Segment
@@ -34,6 +35,7 @@ __all__ = [
     "Layer",
     "StereoScene",
     "GENERATORS",
+    "LAYOUTS",
     "make_texture",
     "random_scene",
     "generate_pair",

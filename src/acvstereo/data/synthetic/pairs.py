@@ -6,6 +6,7 @@ from typing import Any
 import numpy as np
 
 from .camera import capture_pair, photometric_jitter_v1
+from .driving import random_driving_scene
 from .layout import random_scene_v2
 from .layout_v1 import random_scene_v1
 from .patterns import make_texture_v2
@@ -14,6 +15,8 @@ from .scene import StereoScene
 from .texture import TEXTURE_SIZE
 
 GENERATORS = ("v1", "v2")
+# The v2 scene layouts: floating clutter over a background, or a street seen from a car.
+LAYOUTS = ("clutter", "driving")
 
 
 def _check_generator(generator: str) -> None:
@@ -42,15 +45,23 @@ def random_scene(
     n_thin: tuple[int, int] | None = None,
     low_texture_p: float | None = None,
     generator: str = "v2",
+    layout: str = "clutter",
 ) -> StereoScene:
     """A random scene of ``size`` (H, W) with disparities below ``max_disp`` (and 0.6·W).
 
     ``n_objects`` / ``n_thin``: inclusive ranges of the numbers of objects and thin structures
-    (None: the generator's default, v2 (10, 60) and (1, 6), v1 (3, 8) and (0, 3));
-    ``low_texture_p`` see :func:`make_texture`. ``generator="v1"`` reproduces the original scenes.
+    (None: the generator's default, v2 (10, 60) and (1, 6), v1 (3, 8) and (0, 3); for the driving
+    layout the vehicles (2, 10) and poles (3, 12)); ``low_texture_p`` see :func:`make_texture`.
+    ``generator="v1"`` reproduces the original scenes. ``layout``: v2's ``"clutter"`` or
+    ``"driving"`` (a street seen from a car, :mod:`.driving`).
     """
     _check_generator(generator)
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+    if generator == "v1" and layout != "clutter":
+        raise ValueError("layout is an option of generator='v2' (v1 has only its original clutter)")
     make = random_scene_v1 if generator == "v1" else random_scene_v2
+    make = random_driving_scene if layout == "driving" else make
     counts = {key: value for key, value in (("n_objects", n_objects), ("n_thin", n_thin)) if value is not None}
     return make(rng, size, max_disp, low_texture_p=low_texture_p, **counts)
 

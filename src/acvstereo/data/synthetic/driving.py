@@ -1,0 +1,329 @@
+"""The driving layout (``layout="driving"``): a street seen from a car-mounted stereo camera.
+
+A pinhole pair (focal length ``f`` px, baseline :data:`BASELINE` m, principal point on the horizon
+row, optical axis along the road) sees a world point ``(X, Y, Z)`` (lateral, down, ahead; metres) at
+``x = cx + f·X/Z``, ``y = horizon + f·Y/Z`` with disparity ``d = f·B/Z``. Every surface is one of
+three planes, so its disparity is exactly affine in the left image, as :class:`~.scene.Layer` needs:
+
+* the ground ``Y = h`` (camera height): ``d = B·(y − horizon)/h``, linear in the row below the
+  horizon, up to the drawn disparity at the bottom row (35–100 % of the range);
+* vertical faces along the road (facades, fences, hedges, vehicle sides) at ``X = X₀``:
+  ``d = B·(x − cx)/X₀``, linear in x towards the vanishing point;
+* faces across the road (vehicle rears, poles, signs, tree crowns, a far skyline) at ``Z = Z₀``:
+  constant ``d = f·B/Z₀``.
+
+The sky is the background at a near-zero disparity. Textures are painted in each surface's own
+metric coordinates (:mod:`.street_paint`), so markings and windows foreshorten as they should.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .layout_v1 import disparity_limits
+from .scene import Layer, StereoScene
+from .shapes import Blob, Everywhere, Polygon, Shape
+from .street_paint import (image_texture, muted, octave_noise, paint_facade, paint_fence, paint_road,
+                           paint_sky, paint_vegetation, paint_vehicle, pixel_footprint, blend, colorize)
+
+BASELINE = 0.54  # m, KITTI's
+N_VEHICLES = (2, 10)
+N_POLES = (3, 12)
+POLE_WIDTH_PX = (1.0, 8.0)
+
+Painter = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Street:
+    """The camera of a driving scene: image size, focal length (px), principal point column
+    ``cx``, horizon row, camera height above the ground (m) and the scene's disparity limits."""
+
+    height: int
+    width: int
+    focal: float
+    cx: float
+    horizon: float
+    camera_height: float
+    low: float
+    high: float
+
+    def depth_of(self, disparity: float) -> float:
+        """Distance ahead (m) at which a point has ``disparity``."""
+        return self.focal * BASELINE / disparity
+
+    def nearest(self) -> float:
+        """The nearest depth the scene allows (disparity at most ``high``)."""
+        return self.depth_of(self.high)
+
+    def project(self, lateral: np.ndarray, up: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Left-image points ``[K, 2]`` of world points ``up`` metres above the ground."""
+        lateral, up, depth = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, np.float64)) for v in (lateral, up, depth)))
+        x = self.cx + self.focal * lateral / depth
+        y = self.horizon + self.focal * (self.camera_height - up) / depth
+        return np.stack([x, y], axis=1)
+
+    def pixel_box(self, box: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pixel-centre grids ``xs``, ``ys`` of ``box`` within what either view can see of the left
+        frame (``0 ≤ x < W + high``); None where that is empty."""
+        x0, x1 = max(np.floor(box[0]), -1.0), min(np.ceil(box[2]), self.width + self.high + 1)
+        y0, y1 = max(np.floor(box[1]), -1.0), min(np.ceil(box[3]), self.height + 1.0)
+        if x1 < x0 or y1 < y0:
+            return None
+        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+        return xs.astype(np.float64), ys.astype(np.float64)
+
+
+def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, float], painter: Painter,
+                   coordinates: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]) -> Layer | None:
+    """A layer whose texture is ``painter`` applied to the surface ``coordinates`` of each pixel of
+    the shape's bounding box."""
+    grid = street.pixel_box(shape.bbox())
+    if grid is None:
+        return None
+    xs, ys = grid
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = coordinates(xs, ys)
+    u, v = np.nan_to_num(u, posinf=1e6, neginf=-1e6), np.nan_to_num(v, posinf=1e6, neginf=-1e6)
+    image = painter(u, v, pixel_footprint(u, v))
+    return Layer(shape, plane, image_texture(np.clip(image, 0, 1), xs[0, 0], ys[0, 0]))
+
+
+def vertical_face(street: Street, lateral: float, bottom: float, top: list[tuple[float, float]],
+                  painter: Painter) -> Layer | None:
+    """A face along the road at ``lateral`` metres, from ``bottom`` metres above the ground up to
+    the outline ``top`` (``(depth, height)`` points, ordered by depth); painted over (distance
+    ahead, height). None where it is nearer than the scene allows or invisible."""
+    top = [(depth, height) for depth, height in top if depth >= street.nearest()]
+    # Right of the camera the face must turn less than 1 px of disparity per px (exact inverse mapping).
+    if len(top) < 2 or 0 <= lateral <= 1.2 * BASELINE:
+        return None
+    depths = np.array([p[0] for p in top])
+    outline = np.concatenate([
+        street.project(lateral, bottom, depths[[0, -1]]),
+        street.project(lateral, np.array([p[1] for p in top[::-1]]), depths[::-1]),
+    ])
+    slope = BASELINE / lateral
+    plane = (slope, 0.0, -street.cx * slope)
+
+    def coordinates(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        depth = street.focal * lateral / (xs - street.cx)
+        return depth, street.camera_height - (ys - street.horizon) * depth / street.focal
+
+    return _painted_layer(street, Polygon(outline), plane, painter, coordinates)
+
+
+def cross_face(street: Street, depth: float, shape: Shape, painter: Painter) -> Layer | None:
+    """A face across the road at ``depth`` metres with ``shape`` in the left image, painted over
+    (lateral, height) metres. None where nearer than the scene allows."""
+    if depth < street.nearest():
+        return None
+
+    def coordinates(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lateral = (xs - street.cx) * depth / street.focal
+        return lateral, street.camera_height - (ys - street.horizon) * depth / street.focal
+
+    return _painted_layer(street, shape, (0.0, 0.0, street.focal * BASELINE / depth), painter, coordinates)
+
+
+def cross_polygon(street: Street, depth: float, points: list[tuple[float, float]], painter: Painter) -> Layer | None:
+    """:func:`cross_face` with a polygon of ``(lateral, height)`` points in metres."""
+    lateral, up = np.array(points, np.float64).T
+    return cross_face(street, depth, Polygon(street.project(lateral, up, depth)), painter)
+
+
+def _ground(rng: np.random.Generator, street: Street, sky_disparity: float, edges: tuple[float, float],
+            lane_width: float) -> Layer:
+    """The ground plane from where it passes the sky's disparity down to the bottom row."""
+    slope = BASELINE / street.camera_height
+    first_row = street.horizon + sky_disparity / slope + 0.5
+    right = street.width + street.high + 2
+    shape = Polygon(np.array([[-2.0, first_row], [right, first_row], [right, street.height + 1.0],
+                              [-2.0, street.height + 1.0]]))
+
+    def coordinates(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        depth = street.focal * street.camera_height / (ys - street.horizon)
+        return (xs - street.cx) * depth / street.focal, depth
+
+    painter = lambda u, v, fp: paint_road(rng, u, v, fp, edges, lane_width)  # noqa: E731
+    return _painted_layer(street, shape, (0.0, slope, -street.horizon * slope), painter, coordinates)
+
+
+def _skyline(rng: np.random.Generator, street: Street, sky_color: np.ndarray) -> Layer | None:
+    """Distant buildings or hills across the view at 0.8–3 px, hazy towards the sky's colour."""
+    depth = street.depth_of(rng.uniform(max(street.low, 0.8), 3.0))
+    half = depth * (street.width + street.high) / street.focal
+    count = int(rng.integers(4, 30))
+    lateral = np.sort(rng.uniform(-half, half, count))
+    heights = rng.uniform(5, 40, count) if rng.random() < 0.6 else np.abs(np.cumsum(rng.normal(0, 6, count))) + 5
+    steps = np.repeat(lateral, 2)[1:]
+    points = [(-half, 0.0), *zip(steps, np.repeat(heights, 2)[:-1]), (half, float(heights[-1])), (half, 0.0)]
+    detail = paint_vegetation if rng.random() < 0.4 else paint_facade
+    haze = rng.uniform(0.3, 0.8)
+    painter = lambda u, v, fp: blend(detail(rng, u, v, fp), sky_color, np.full(u.shape, haze, np.float32))  # noqa: E731
+    return cross_polygon(street, depth, points, painter)
+
+
+def _side(rng: np.random.Generator, street: Street, side: int, edge: float, far: float) -> list[Layer]:
+    """Facades, fences, hedges and gaps along one side of the road (``side`` −1 left, +1 right),
+    from the nearest allowed depth to ``far``, set back from the road ``edge`` by a sidewalk."""
+    layers, depth = [], street.nearest()
+    sidewalk = rng.uniform(1.5, 5.0)
+    while depth < far:
+        length = rng.uniform(8, 40)
+        kind = rng.choice(4, p=(0.5, 0.2, 0.15, 0.15))
+        lateral = edge + side * (sidewalk + (rng.uniform(0, 4) if kind == 0 else rng.uniform(0, 1)))
+        end = min(depth + length, far)
+        if kind == 0:
+            height = rng.uniform(6, 30)
+            top, painter = [(depth, height), (end, height)], lambda u, v, fp: paint_facade(rng, u, v, fp)
+        elif kind == 1:
+            stations = np.linspace(depth, end, 16)
+            top = list(zip(stations, rng.uniform(1.0, 4.0) + rng.uniform(-0.5, 0.5, 16)))
+            painter = lambda u, v, fp: paint_vegetation(rng, u, v, fp)  # noqa: E731
+        elif kind == 2:
+            height = rng.uniform(0.8, 2.2)
+            top, painter = [(depth, height), (end, height)], lambda u, v, fp: paint_fence(rng, u, v, fp)
+        else:
+            top = []
+        layer = vertical_face(street, lateral, 0.0, top, painter) if top else None
+        layers += [layer] if layer is not None else []
+        depth = end + (rng.uniform(0, 6) if rng.random() < 0.3 else 0.0)
+    return layers
+
+
+def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: float) -> list[Layer]:
+    """A car, van or truck whose rear is at ``depth`` ahead and centred at ``lateral`` (metres): its
+    rear face and, where it shows, the side facing the camera's axis."""
+    truck = rng.random() < 0.2
+    width, height = rng.uniform(1.6, 2.0), (rng.uniform(2.5, 3.8) if truck else rng.uniform(1.4, 1.9))
+    length = rng.uniform(6, 14) if truck else rng.uniform(3.8, 5.0)
+    clearance = rng.uniform(0.15, 0.35)
+    body = muted(rng, 0.1, 0.95, 0.8)
+    shoulder = height if truck else height * rng.uniform(0.55, 0.65)
+    inset = 0.0 if truck else width * rng.uniform(0.08, 0.16)
+    rear_outline = [(lateral - width / 2, clearance), (lateral + width / 2, clearance), (lateral + width / 2, shoulder),
+                    (lateral + width / 2 - inset, height), (lateral - width / 2 + inset, height),
+                    (lateral - width / 2, shoulder)]
+    glass_from = 0.8 if truck else shoulder / height
+
+    def rear(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
+        across, up = (u - lateral + width / 2) / width, (v - clearance) / (height - clearance)
+        return paint_vehicle(rng, across, up, fp / width, body, glass_from, inset / width + 0.05, lights=True)
+
+    layers = [cross_polygon(street, depth, rear_outline, rear)]
+    near_side = lateral - width / 2 if lateral > 0 else lateral + width / 2
+    if abs(lateral) > width / 2:
+        cabin = [(depth, shoulder), (depth + 0.25 * length, height), (depth + 0.75 * length, height),
+                 (depth + length, shoulder)]
+        top = [(depth, height), (depth + length, height)] if truck else cabin
+
+        def side(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
+            across, up = (u - depth) / length, (v - clearance) / (height - clearance)
+            return paint_vehicle(rng, across, up, fp / length, body, glass_from, 0.2, lights=False)
+
+        layers.append(vertical_face(street, near_side, clearance, top, side))
+    return [layer for layer in layers if layer is not None]
+
+
+def pole(rng: np.random.Generator, street: Street, lateral: float, depth: float) -> list[Layer]:
+    """A pole 1–8 px wide in the image, with a sign or a traffic light on top half of the time."""
+    width = rng.uniform(*POLE_WIDTH_PX) * depth / street.focal
+    height = rng.uniform(2.5, 8.0)
+    gray = muted(rng, 0.2, 0.8, 0.1)
+    shaft = lambda u, v, fp: colorize(0.8 + 0.4 * octave_noise(rng, u * 20, v, fp * 20, cell=1.0, octaves=3), gray)  # noqa: E731
+    layers = [cross_polygon(street, depth, [(lateral - width / 2, 0.0), (lateral + width / 2, 0.0),
+                                            (lateral + width / 2, height), (lateral - width / 2, height)], shaft)]
+    if rng.random() < 0.5:
+        size = rng.uniform(0.4, 1.0)
+        face, rim = muted(rng, 0.5, 1.0, 1.0), muted(rng, 0.6, 1.0, 0.1)
+        # The sign 5 cm in front of the pole.
+        sign_depth, center = depth - 0.05, (lateral, height - size / 2)
+        x, y = street.project(center[0], center[1], sign_depth)[0]
+        radius = size / 2 * street.focal / sign_depth
+        corners = int(rng.choice([0, 3, 4, 8]))
+        if corners:
+            angles = np.arange(corners) * 2 * np.pi / corners + rng.choice([0, np.pi / corners])
+            shape: Shape = Polygon(np.stack([x + radius * np.cos(angles), y + radius * np.sin(angles)], 1))
+        else:
+            shape = Blob((float(x), float(y)), float(radius), (0.0,), (0.0,))
+
+        def sign(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
+            distance = np.hypot(u - center[0], v - center[1]) / (size / 2)
+            return blend(colorize(np.ones_like(u), face), rim, (distance > 0.75).astype(np.float32))
+
+        layers.append(cross_face(street, sign_depth, shape, sign))
+    return [layer for layer in layers if layer is not None]
+
+
+def tree(rng: np.random.Generator, street: Street, lateral: float, depth: float) -> list[Layer]:
+    """A trunk and a crown of fine foliage in front of it."""
+    trunk_width, crown = rng.uniform(0.15, 0.5), rng.uniform(1.5, 4.0)
+    top = rng.uniform(3, 8)
+    bark = muted(rng, 0.15, 0.4, 0.3)
+    trunk = cross_polygon(street, depth, [(lateral - trunk_width / 2, 0.0), (lateral + trunk_width / 2, 0.0),
+                                          (lateral + trunk_width / 2, top), (lateral - trunk_width / 2, top)],
+                          lambda u, v, fp: colorize(0.7 + 0.6 * octave_noise(rng, u * 8, v, fp * 8, 0.5), bark))
+    crown_depth = depth - 0.1
+    x, y = street.project(lateral, top + crown * 0.5, crown_depth)[0]
+    terms = rng.normal(0, 0.12, (2, 4)) / np.arange(1, 5)
+    outline = Blob((float(x), float(y)), float(crown * street.focal / crown_depth), tuple(terms[0]), tuple(terms[1]))
+    leaves = cross_face(street, crown_depth, outline, lambda u, v, fp: paint_vegetation(rng, u, v, fp))
+    return [layer for layer in (trunk, leaves) if layer is not None]
+
+
+def random_street(rng: np.random.Generator, size: tuple[int, int], max_disp: float) -> Street:
+    """A camera: focal length 0.5–0.7 of the width (KITTI: 0.58), horizon at 30–50 % of the height,
+    and a camera height giving the bottom row 35–100 % of the disparity range."""
+    height, width = size
+    low, high = disparity_limits(width, max_disp)
+    horizon = height * rng.uniform(0.3, 0.5)
+    bottom = high * float(np.exp(rng.uniform(np.log(0.35), 0.0)))
+    return Street(height, width, width * rng.uniform(0.5, 0.7), width / 2 + rng.normal(0, 0.02 * width),
+                  horizon, BASELINE * (height - horizon) / bottom, low, high)
+
+
+def random_driving_scene(rng: np.random.Generator, size: tuple[int, int], max_disp: float = 192,
+                         n_objects: tuple[int, int] = N_VEHICLES, n_thin: tuple[int, int] = N_POLES,
+                         low_texture_p: float | None = None) -> StereoScene:
+    """A street of ``size`` (H, W): :func:`driving_scene` of a :func:`random_street` (``n_objects``
+    vehicles, ``n_thin`` poles; ``low_texture_p`` is a clutter option without effect here)."""
+    return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin)
+
+
+def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int, int] = N_VEHICLES,
+                  n_thin: tuple[int, int] = N_POLES) -> StereoScene:
+    """Sky, an optional skyline, the road with its lanes, both sides of the street (facades, fences,
+    hedges, parked cars, trees), vehicles in the lanes and poles with signs (module doc)."""
+    sky_disparity = float(rng.uniform(street.low * 0.1, 0.6))
+    sky_image = paint_sky(rng, street.height + 2, int(street.width + street.high + 4), street.horizon)
+    layers = [Layer(Everywhere(), (0.0, 0.0, sky_disparity), image_texture(sky_image, -1.0, -1.0))]
+    lane_width, lanes = rng.uniform(2.8, 3.8), int(rng.integers(1, 5))
+    left = -lane_width * (int(rng.integers(lanes)) + rng.uniform(0.3, 0.7))
+    edges = (left, left + lanes * lane_width)
+    far = street.depth_of(rng.uniform(1.5, 5.0))
+    if rng.random() < 0.7:
+        layers.append(_skyline(rng, street, sky_image[int(street.horizon)].mean(axis=0)))
+    layers.append(_ground(rng, street, sky_disparity, edges, lane_width))
+    for side, edge in ((-1, edges[0]), (1, edges[1])):
+        layers += _side(rng, street, side, edge, far)
+        for _ in range(int(rng.integers(0, 6)) if rng.random() < 0.6 else 0):
+            layers += vehicle(rng, street, edge - side * rng.uniform(0.9, 1.2), _depth(rng, street, 0.8))
+        for _ in range(int(rng.integers(0, 5)) if rng.random() < 0.5 else 0):
+            layers += tree(rng, street, edge + side * rng.uniform(0.5, 2.0), _depth(rng, street, 0.9))
+    for _ in range(int(rng.integers(n_objects[0], n_objects[1] + 1))):
+        lane = edges[0] + lane_width * (int(rng.integers(lanes)) + 0.5 + rng.uniform(-0.15, 0.15))
+        layers += vehicle(rng, street, lane, _depth(rng, street, 0.7))
+    for _ in range(int(rng.integers(n_thin[0], n_thin[1] + 1))):
+        side = rng.choice([-1, 1])
+        edge = edges[0] if side < 0 else edges[1]
+        layers += pole(rng, street, edge + side * rng.uniform(0.2, 2.0), _depth(rng, street, 0.95))
+    return StereoScene(tuple(layer for layer in layers if layer is not None), street.height, street.width)
+
+
+def _depth(rng: np.random.Generator, street: Street, reach: float) -> float:
+    """A depth whose disparity is log-uniform between 2 px and ``reach`` of the range (as many
+    objects within 4–8 px as within 40–80 px: most of a street is far away)."""
+    return street.depth_of(float(np.exp(rng.uniform(np.log(2.0), np.log(max(2.5, reach * street.high))))))

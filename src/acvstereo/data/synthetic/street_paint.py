@@ -1,0 +1,176 @@
+"""Textures of street surfaces, painted in the coordinates of the surface itself (metres along the
+road, up a facade, across a car), so that lane markings converge to the vanishing point and bricks
+shrink with distance exactly as a camera sees them.
+
+Each painter gets the surface coordinates ``(u, v)`` of every pixel of a layer's bounding box in the
+left frame, and the footprint of one pixel there (surface units per pixel); detail finer than the
+footprint is faded out rather than aliased. The result is an image in left-frame pixels, glued with
+:func:`image_texture`: both views sample the same surface points of it, as with every texture.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .texture import Texture
+
+NOISE_GRID = 64
+
+
+def image_texture(image: np.ndarray, x0: float, y0: float) -> Texture:
+    """A texture whose pixel ``(0, 0)`` lies at left-frame point ``(x0, y0)`` (unit scale)."""
+    return Texture(np.ascontiguousarray(image, np.float32), np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0]]))
+
+
+def pixel_footprint(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Surface units one pixel spans at each pixel: the larger of the row and column steps."""
+    (u_y, u_x), (v_y, v_x) = np.gradient(u), np.gradient(v)
+    step = np.maximum(np.hypot(u_x, v_x), np.hypot(u_y, v_y))
+    return np.nan_to_num(step, nan=1e6, posinf=1e6).astype(np.float32)
+
+
+def octave_noise(rng: np.random.Generator, u: np.ndarray, v: np.ndarray, footprint: np.ndarray,
+                 cell: float, octaves: int = 5, persistence: float = 0.6) -> np.ndarray:
+    """Value noise in ``[0, 1]`` with cells of ``cell`` surface units halving per octave; an octave
+    fades to its mean where its cells are smaller than the pixel footprint (no aliasing far away)."""
+    total = np.zeros(u.shape, np.float32)
+    weight, norm = 1.0, 0.0
+    for octave in range(octaves):
+        size = cell / 2**octave
+        grid = rng.random((NOISE_GRID, NOISE_GRID), dtype=np.float32)
+        map_u = np.mod(u / size, NOISE_GRID).astype(np.float32)
+        map_v = np.mod(v / size, NOISE_GRID).astype(np.float32)
+        sample = cv2.remap(grid, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        fade = np.clip(2.0 - 2.0 * footprint / size, 0, 1)
+        total += np.float32(weight) * (fade * sample + (1 - fade) * np.float32(0.5))
+        norm += weight
+        weight *= persistence
+    return total / np.float32(norm)
+
+
+def band(coordinate: np.ndarray, center: float, half_width: float, footprint: np.ndarray) -> np.ndarray:
+    """Anti-aliased coverage in ``[0, 1]`` of the band ``|coordinate − center| ≤ half_width``."""
+    return np.clip((half_width - np.abs(coordinate - center)) / np.maximum(footprint, 1e-6) + 0.5, 0, 1)
+
+
+def dashes(coordinate: np.ndarray, period: float, duty: float, phase: float, footprint: np.ndarray) -> np.ndarray:
+    """Anti-aliased coverage of dashes ``duty·period`` long every ``period`` along ``coordinate``;
+    where a pixel spans a whole period, the average ``duty``."""
+    position = np.mod(coordinate - phase, period)
+    edge = np.maximum(footprint, 1e-6)
+    coverage = np.clip(np.minimum(position, duty * period - position) / edge + 0.5, 0, 1)
+    mix = np.clip(footprint / period, 0, 1)
+    return (1 - mix) * coverage + mix * duty
+
+
+def colorize(shade: np.ndarray, color: np.ndarray) -> np.ndarray:
+    """``[H, W]`` brightness times an RGB ``color`` → ``[H, W, 3]`` float32."""
+    return shade[..., None] * np.asarray(color, np.float32)
+
+
+def blend(base: np.ndarray, color: np.ndarray, coverage: np.ndarray) -> np.ndarray:
+    """``base`` with ``color`` (RGB or an image) laid over where ``coverage`` says."""
+    coverage = coverage[..., None].astype(np.float32)
+    return base * (1 - coverage) + np.asarray(color, np.float32) * coverage
+
+
+def muted(rng: np.random.Generator, low: float = 0.2, high: float = 0.8, saturation: float = 0.25) -> np.ndarray:
+    """A random colour of brightness in ``[low, high]`` and limited saturation (walls, asphalt)."""
+    gray = rng.uniform(low, high)
+    return np.clip(gray * (1 + rng.uniform(-saturation, saturation, 3)), 0, 1).astype(np.float32)
+
+
+def paint_road(rng: np.random.Generator, lateral: np.ndarray, forward: np.ndarray, footprint: np.ndarray,
+               edges: tuple[float, float], lane_width: float) -> np.ndarray:
+    """The ground seen from a car: asphalt between the road ``edges`` (lateral coordinate, the camera
+    at 0) with lane lines (solid at the edges, dashed between lanes, sometimes a stop line),
+    sidewalks or grass beyond, and soft shadows; ``forward`` is the distance ahead."""
+    left, right = edges
+    asphalt = muted(rng, 0.2, 0.5, 0.06)
+    grain = octave_noise(rng, lateral, forward, footprint, cell=rng.uniform(0.5, 2.0), octaves=6)
+    patches = octave_noise(rng, lateral, forward, footprint, cell=rng.uniform(8, 30), octaves=2)
+    image = colorize(0.75 + 0.5 * grain * (0.7 + 0.6 * patches), asphalt)
+    verge = muted(rng, 0.35, 0.7, 0.1) if rng.random() < 0.6 else np.array([0.2, 0.4, 0.12], np.float32)
+    verge_shade = 0.7 + 0.6 * octave_noise(rng, lateral, forward, footprint, cell=rng.uniform(0.3, 1.5), octaves=6)
+    road = band(lateral, (left + right) / 2, (right - left) / 2, footprint)
+    image = blend(colorize(verge_shade, verge), image, road)
+    paint = np.array([0.9, 0.9, 0.88], np.float32) if rng.random() < 0.8 else np.array([0.9, 0.75, 0.2], np.float32)
+    half_line = rng.uniform(0.06, 0.12)
+    for position in (left + 2 * half_line, right - 2 * half_line):
+        image = blend(image, paint, 0.9 * band(lateral, position, half_line, footprint))
+    period = rng.uniform(8, 20)
+    for position in np.arange(left + lane_width, right - lane_width / 2, lane_width):
+        coverage = band(lateral, position, half_line, footprint) * dashes(forward, period, 0.4, rng.uniform(0, period), footprint)
+        image = blend(image, paint, 0.85 * coverage)
+    if rng.random() < 0.3:
+        stop = rng.uniform(15, 60)
+        image = blend(image, paint, 0.85 * band(forward, stop, rng.uniform(0.2, 0.5), footprint) * road)
+    shadow = octave_noise(rng, lateral, forward, footprint, cell=rng.uniform(4, 12), octaves=3)
+    darkness = np.clip((shadow - rng.uniform(0.45, 0.6)) * 12, 0, 1) * rng.uniform(0.3, 0.6)
+    return image * (1 - darkness[..., None])
+
+
+def paint_sky(rng: np.random.Generator, height: int, width: int, horizon: float) -> np.ndarray:
+    """A smooth sky, brighter towards ``horizon`` (row), with faint clouds; sometimes overexposed
+    to flat white, as a car camera exposed for the road records it."""
+    rows = np.arange(height, dtype=np.float32)[:, None]
+    toward_horizon = np.clip(1 - (horizon - rows) / max(horizon, 1.0), 0, 1) * np.ones((1, width), np.float32)
+    top, bottom = muted(rng, 0.45, 0.85, 0.3), muted(rng, 0.7, 1.0, 0.08)
+    image = blend(np.broadcast_to(top, (height, width, 3)).copy(), bottom, toward_horizon)
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+    clouds = octave_noise(rng, xs, ys * 3, np.ones_like(xs), cell=rng.uniform(60, 200), octaves=4)
+    image = blend(image, np.array([0.95, 0.95, 0.97], np.float32), np.clip(clouds - 0.45, 0, 1) * rng.uniform(0, 1.2))
+    if rng.random() < 0.3:
+        image *= np.float32(rng.uniform(1.3, 2.0))
+    return np.clip(image, 0, 1)
+
+
+def paint_facade(rng: np.random.Generator, along: np.ndarray, up: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """A building front: wall texture with rows of dark, reflective windows (``up`` grows upwards)."""
+    wall = muted(rng, 0.25, 0.85, 0.3)
+    grain = octave_noise(rng, along, up, footprint, cell=rng.uniform(0.3, 3.0), octaves=5)
+    image = colorize(0.7 + 0.6 * grain, wall)
+    if rng.random() < 0.4:  # brick courses
+        image *= (1 - 0.25 * dashes(up, rng.uniform(0.15, 0.3), 0.15, 0.0, footprint))[..., None]
+    floor, bay = rng.uniform(5, 7), rng.uniform(3, 8)
+    window = dashes(up, floor, rng.uniform(0.35, 0.6), rng.uniform(0, floor), footprint)
+    window = window * dashes(along, bay, rng.uniform(0.3, 0.7), rng.uniform(0, bay), footprint)
+    glass = colorize(0.08 + 0.25 * octave_noise(rng, along, up, footprint, cell=rng.uniform(5, 20), octaves=2),
+                     muted(rng, 0.5, 1.0, 0.2))
+    return blend(image, glass, window * (up > rng.uniform(0.5, 2.0)))
+
+
+def paint_vegetation(rng: np.random.Generator, u: np.ndarray, v: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """Foliage: fine self-similar leaves (many octaves, persistent) with dark gaps."""
+    green = np.array([rng.uniform(0.1, 0.35), rng.uniform(0.25, 0.55), rng.uniform(0.05, 0.2)], np.float32)
+    leaves = octave_noise(rng, u, v, footprint, cell=rng.uniform(0.5, 2.0), octaves=7, persistence=0.75)
+    shade = np.clip(0.25 + 1.5 * (leaves - 0.3), 0.1, 1.4)
+    return colorize(shade, green)
+
+
+def paint_fence(rng: np.random.Generator, along: np.ndarray, up: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """A fence or low wall: vertical slats or panels over a darker backing."""
+    backing = colorize(0.6 + 0.4 * octave_noise(rng, along, up, footprint, cell=1.0, octaves=4), muted(rng, 0.1, 0.4))
+    slat = muted(rng, 0.4, 0.9, 0.3)
+    period = rng.uniform(0.1, 0.6)
+    return blend(backing, slat, dashes(along, period, rng.uniform(0.3, 0.8), 0.0, footprint))
+
+
+def paint_vehicle(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, footprint: np.ndarray,
+                  body: np.ndarray, glass_from: float, glass_inset: float, lights: bool) -> np.ndarray:
+    """A vehicle's rear or side: ``body`` colour with a glossy gradient, dark reflective glass above
+    height ``glass_from`` (``up`` in [0, 1] over the face, ``across`` in [0, 1]), inset by
+    ``glass_inset``; ``lights``: tail lights and a number plate (rear faces)."""
+    gloss = 0.7 + 0.35 * up + 0.2 * octave_noise(rng, across * 20, up * 20, footprint * 20, cell=2.0, octaves=5)
+    image = colorize(gloss, body)
+    glass = (up > glass_from) & (up < 0.95) & (np.abs(across - 0.5) < 0.5 - glass_inset)
+    reflection = 0.06 + 0.2 * np.clip(up - glass_from, 0, 1) + 0.08 * octave_noise(
+        rng, across * 6, up * 6, footprint * 6, cell=2.0, octaves=2)
+    image = blend(image, colorize(reflection, np.array([0.8, 0.85, 1.0], np.float32)), glass.astype(np.float32))
+    image = blend(image, np.array([0.05, 0.05, 0.05], np.float32), (up < 0.12).astype(np.float32) * 0.8)
+    if lights:
+        lamp = (np.abs(np.abs(across - 0.5) - 0.4) < 0.07) & (np.abs(up - 0.55) < 0.07)
+        image = blend(image, np.array([0.7, 0.05, 0.05], np.float32), lamp.astype(np.float32))
+        plate = (np.abs(across - 0.5) < 0.12) & (np.abs(up - 0.3) < 0.06)
+        image = blend(image, np.array([0.9, 0.9, 0.85], np.float32), plate.astype(np.float32))
+    return np.clip(image, 0, 1)
