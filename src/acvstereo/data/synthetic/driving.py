@@ -72,6 +72,8 @@ class Street:
         y0, y1 = max(np.floor(box[1]), -1.0), min(np.ceil(box[3]), self.height + 1.0)
         if x1 < x0 or y1 < y0:
             return None
+        # At least 2×2 samples: a pixel footprint needs neighbours.
+        x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
         ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
         return xs.astype(np.float64), ys.astype(np.float64)
 
