@@ -30,6 +30,7 @@ from acvstereo.data.synthetic import (
 )
 from acvstereo.data.synthetic.layout_v1 import disparity_limits
 from acvstereo.io import read_pfm
+from synthetic_checks import consistent_fraction
 
 SIZE = (64, 128)
 MAX_DISP = 48
@@ -62,26 +63,6 @@ def _local_std(image: np.ndarray, window: int = 5) -> np.ndarray:
     gray = image.mean(axis=2)
     mean, mean_sq = cv2.blur(gray, (window, window)), cv2.blur(gray * gray, (window, window))
     return np.sqrt(np.maximum(mean_sq - mean * mean, 0))
-
-
-def _right_at_x_minus_d(right: np.ndarray, disparity: np.ndarray) -> np.ndarray:
-    """The right image linearly interpolated along rows at ``x − d``."""
-    height, width = disparity.shape
-    x = np.arange(width) - disparity.astype(np.float64)
-    left_column = np.clip(np.floor(x).astype(int), 0, width - 2)
-    weight = np.clip(x - left_column, 0, 1)[..., None]
-    rows = np.arange(height)[:, None]
-    return right[rows, left_column] * (1 - weight) + right[rows, left_column + 1] * weight
-
-
-def _consistent_fraction(pairs: list[dict]) -> float:
-    """Share of non-occluded pixels with |L(x) − R(x − d)| < 8 grey levels in every channel."""
-    hits, total = 0, 0
-    for pair in pairs:
-        visible = ~pair["occlusion"]
-        error = np.abs(pair["left"] - _right_at_x_minus_d(pair["right"], pair["disparity"])).max(axis=2) * 255
-        hits, total = hits + int((error[visible] < 8).sum()), total + int(visible.sum())
-    return hits / total
 
 
 @pytest.mark.parametrize("seed, photometric, kwargs, disparity, occlusion, left, right", V1_REFERENCE)
@@ -217,8 +198,8 @@ def test_blobs_and_holed_shapes():
 
 def test_default_camera_keeps_the_views_photometrically_consistent():
     pairs = [_pair(seed) for seed in SEEDS]
-    assert _consistent_fraction(pairs) >= 0.7
-    assert all(_consistent_fraction([pair]) >= 0.4 for pair in pairs)
+    assert consistent_fraction(pairs) >= 0.7
+    assert all(consistent_fraction([pair]) >= 0.4 for pair in pairs)
     for pair, clean in zip(pairs, (_pair(seed, photometric=False) for seed in SEEDS)):
         assert not np.array_equal(pair["left"], clean["left"])
         np.testing.assert_array_equal(pair["disparity"], clean["disparity"])
@@ -226,7 +207,7 @@ def test_default_camera_keeps_the_views_photometrically_consistent():
 
 
 def test_asymmetry_scales_the_left_right_differences():
-    fractions = [_consistent_fraction([_pair(seed, asymmetry=asymmetry) for seed in SEEDS])
+    fractions = [consistent_fraction([_pair(seed, asymmetry=asymmetry) for seed in SEEDS])
                  for asymmetry in (0.0, 1.0, 8.0)]
     assert fractions[0] >= fractions[1] - 0.02 and fractions[2] < fractions[1] - 0.1
     with pytest.raises(ValueError, match="asymmetry"):

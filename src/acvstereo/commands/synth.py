@@ -3,7 +3,7 @@
 ``OUT/left/NNNNNN.png``, ``OUT/right/NNNNNN.png``, ``OUT/disp/NNNNNN.pfm`` (float32 left disparity),
 ``OUT/occ/NNNNNN.png`` (255 = left pixel not visible in the right view) and ``OUT/list.txt``
 (``left right disparity`` lines relative to OUT): readable as ``folder`` or ``list`` datasets.
-Pair ``i`` is item ``i`` of ``SyntheticStereo(n, size, seed, max_disp, generator=...)``.
+Pair ``i`` is item ``i`` of ``SyntheticStereo(n, size, seed, max_disp, generator=..., layout=...)``.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..data.synthetic import GENERATORS, SyntheticStereo
+from ..data.synthetic import GENERATORS, LAYOUTS, SyntheticStereo
 from ..errors import InputError
 from ..io import write_pfm, write_png_rgb
 
@@ -35,6 +35,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--generator", choices=GENERATORS, default="v2",
                         help="scene generator: v2 (default; textured clutter over the whole disparity range, "
                              "shared camera model) or v1 (the original scenes, reproduced exactly)")
+    parser.add_argument("--layout", choices=LAYOUTS, default="clutter",
+                        help="v2 scene layout: clutter (default; objects floating over a background) or "
+                             "driving (a street seen from a car camera; KITTI-like renders, e.g. --size 320x1024)")
     parser.add_argument("--no-photometric", action="store_true",
                         help="ideal cameras: no camera model (v2) or per-view jitter (v1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
@@ -69,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     if args.max_disp <= 0:
         raise InputError(f"--max-disp must be positive, got {args.max_disp}")
     dataset = SyntheticStereo(args.n, parse_size(args.size), args.seed, args.max_disp,
-                              photometric=not args.no_photometric, generator=args.generator)
+                              photometric=not args.no_photometric, generator=args.generator,
+                              layout=args.layout)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")
