@@ -94,3 +94,18 @@ def test_motorcycle_folder_reads_back_as_the_demo_pair(tmp_path):
     assert torch.equal((left * 255).round().byte().permute(1, 2, 0), torch.from_numpy(expected_left))
     assert torch.equal(valid, torch.from_numpy(np.isfinite(expected)))
     assert torch.allclose(disparity[valid], torch.from_numpy(expected[np.isfinite(expected)]))
+
+
+# What the committed weights score on the demo pair at half scale (fp32, every pixel with ground
+# truth). An export must not be worse by more than the margin; exporting better weights lowers these.
+COMMITTED_HALF_SCALE = {"epe": 1.299, "bad2": 11.42}
+REGRESSION_MARGIN = {"epe": 0.05, "bad2": 0.5}
+
+
+def test_bundled_weights_do_not_regress_on_the_demo_pair():
+    from acvstereo.predict import StereoMatcher
+
+    left, right, truth = load_motorcycle(0.5)
+    scores = score(StereoMatcher(BUNDLED).predict(left, right).disparity, truth, 0.0)
+    for metric, committed in COMMITTED_HALF_SCALE.items():
+        assert getattr(scores, metric) <= committed + REGRESSION_MARGIN[metric], (metric, scores)
