@@ -2,11 +2,13 @@
 
     .venv/bin/python scripts/export_bundled_weights.py runs/bundled_fast_acvnet
 
-Reads ``best.ckpt`` of the run (best EPE on the first validation set: the held-out real scenes;
+Reads ``best.ckpt`` of the run (best by the recipe's ``select`` rule on the held-out real scenes;
 ``last.ckpt`` with ``--last``), checks it loads strictly into the registered architecture, writes
 ``src/acvstereo/weights/<model>.safetensors`` atomically, scores it in fp32 (what users run) against
-OpenCV StereoSGBM on the held-out real validation scenes and on the demo's Motorcycle pair (never
-trained or tuned on), and writes the model card ``<model>.md`` and the curve ``<model>_curve.png``.
+OpenCV StereoSGBM on the held-out real validation scenes of every domain and on the demo's
+Motorcycle pair (never trained or tuned on; scripts/compare_peers.py; ``--peers FILE`` adds the
+PSMNet rows of a ``compare_peers.py --json`` file), and writes the model card ``<model>.md`` and the
+curve ``<model>_curve.png``.
 The run folder's ``init.json`` (``--record-warm-start MODEL``, which scripts/train_bundled_weights.sh
 runs when a run starts from the committed weights) holds those weights' metadata: their lineage (every
 earlier training segment, acvstereo.train.lineage), to which the export adds this run's segments.
@@ -18,7 +20,6 @@ import json
 import os
 import re
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,17 +29,22 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 
 from acvstereo.checkpoint import read_checkpoint, read_state_dict
-from acvstereo.data import StereoFolder
-from acvstereo.demo import format_table, run_demo, score, sgbm_disparity
-from acvstereo.predict import StereoMatcher
+from acvstereo.demo import format_table, run_demo
 from acvstereo.registry import create_model
 from acvstereo.precision import describe_hardware
 from acvstereo.train.config import config_from_dict
 from acvstereo.train.lineage import (Segment, describe_training_data, lineage_from_metadata,
                                      lineage_to_metadata, read_run_records, run_segments)
+from compare_peers import (MOTORCYCLE, domain_means, domain_table, matcher_method, scene_table, score_method,
+                           sgbm_method, validation_pairs)
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "src" / "acvstereo" / "weights"
-CURVE_COLUMNS = (("val", "real val"), ("val_motorcycle", "Motorcycle"), ("val_synthetic", "synthetic val"))
+CURVE_COLUMNS = (("val", "Middlebury val"), ("val_eth3d", "ETH3D val"), ("val_kitti", "KITTI val"),
+                 ("val_motorcycle", "Motorcycle"), ("val_driving", "synthetic streets"),
+                 ("val_synthetic", "synthetic val (v1)"))
+# The columns of the cards written before the per-domain validation (one real set, the same six
+# Middlebury scenes as "val" now).
+LEGACY_COLUMNS = ("val", "val_motorcycle", "val_synthetic")
 RUN_STAGE = "real + synthetic fine-tuning"
 # The weights committed in cab1166 (5,450 steps) were written before safetensors carried a lineage;
 # their history, from the model cards of 9e013ae and cab1166:
@@ -62,6 +68,8 @@ def parse_args() -> argparse.Namespace:
                         help="folder for the weights, card and curve (default: the package's; another one for a dry run)")
     parser.add_argument("--hardware", default="",
                         help="hardware of the run's starts logged without a 'start' record (default: this machine)")
+    parser.add_argument("--peers", type=Path, metavar="FILE",
+                        help="a scripts/compare_peers.py --json file whose PSMNet rows join the card's tables")
     parser.add_argument("--record-warm-start", metavar="MODEL",
                         help="only write RUN/init.json: the committed weights of MODEL that a fresh run starts from")
     return parser.parse_args()
@@ -187,7 +195,7 @@ def inherited_curve(metadata: dict[str, str] | None, model: str) -> dict[int, di
         if match:
             values = [float(cell) for cell in match.group(2).split("|")]
             points[int(match.group(1))] = {label: {"epe": values[2 * i], "thres2": values[2 * i + 1]}
-                                           for i, (label, _) in enumerate(CURVE_COLUMNS)}
+                                           for i, label in enumerate(LEGACY_COLUMNS)}
     return points
 
 
@@ -203,35 +211,16 @@ def lineage_table(segments: list[Segment]) -> str:
     return "\n".join(rows)
 
 
-def score_real_scenes(config: dict, checkpoint: Path, model: str) -> tuple[list[dict], dict[str, float]]:
-    """Ours (fp32) and SGBM on every scene of the first validation set; rows and the means."""
-    data = config_from_dict(config).val_data[0]
-    scenes = StereoFolder(data.root, **data.options)
-    matcher = StereoMatcher(model, checkpoint=str(checkpoint))
-    rows = []
-    for index, sample in enumerate(scenes.samples):
-        left, right, disparity, valid = scenes[index]
-        left, right = ((x.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for x in (left, right))
-        truth = np.where(valid.numpy(), disparity.numpy(), np.nan)
-        started = time.perf_counter()
-        ours = score(matcher.predict(left, right).disparity, truth, time.perf_counter() - started)
-        started = time.perf_counter()
-        max_disp = int(np.nanmax(truth) * 1.2) + 16
-        classic = score(sgbm_disparity(left, right, max_disp=max_disp), truth, time.perf_counter() - started)
-        rows.append({"scene": sample.name, "ours": ours, "sgbm": classic})
-    means = {f"{who}_{metric}": float(np.mean([getattr(r[who], metric) for r in rows]))
-             for who in ("ours", "sgbm") for metric in ("epe", "bad2")}
-    return rows, means
-
-
-def real_table(rows: list[dict], means: dict[str, float]) -> str:
-    lines = ["| scene | ours EPE | ours bad-2 % | SGBM EPE | SGBM bad-2 % |", "|---|---:|---:|---:|---:|"]
-    for row in rows:
-        ours, sgbm = row["ours"], row["sgbm"]
-        lines.append(f"| {row['scene']} | {ours.epe:.2f} | {ours.bad2:.1f} | {sgbm.epe:.2f} | {sgbm.bad2:.1f} |")
-    lines.append(f"| **mean** | **{means['ours_epe']:.2f}** | **{means['ours_bad2']:.1f}** | "
-                 f"{means['sgbm_epe']:.2f} | {means['sgbm_bad2']:.1f} |")
-    return "\n".join(lines)
+def peer_scores(config: dict, checkpoint: Path, model: str, peers: Path | None) -> dict[str, dict[str, list[dict]]]:
+    """Ours (fp32) and SGBM on every held-out real scene and the Motorcycle pair, and the PSMNet
+    entry of a ``compare_peers.py --json`` file where given (``method -> domain -> scenes``)."""
+    pairs = validation_pairs(config_from_dict(config))
+    methods = {"acvstereo (these weights)": score_method(matcher_method(model, str(checkpoint)), pairs),
+               "OpenCV StereoSGBM": score_method(sgbm_method, pairs)}
+    if peers is not None:
+        recorded = json.loads(peers.read_text())["methods"]
+        methods.update({name: scores for name, scores in recorded.items() if "PSMNet" in name})
+    return methods
 
 
 def main() -> None:
@@ -258,19 +247,31 @@ def main() -> None:
                                       "source": source.name, "lineage": lineage_to_metadata(lineage),
                                       "curve": json.dumps(points)})
     demo = run_demo(Path(tempfile.mkdtemp(prefix="acvstereo-card-")), model=model_name, checkpoint=str(target))
-    rows, means = score_real_scenes(config, target, model_name)
-    sgbm_lines = {"Motorcycle": {"epe": demo["sgbm"]["epe"], "thres2": demo["sgbm"]["bad2"]},
-                  "real val": {"epe": means["sgbm_epe"], "thres2": means["sgbm_bad2"]}}
+    methods = peer_scores(config, target, model_name, args.peers)
+    sgbm_lines = {domain: {"epe": means["epe"], "thres2": means["bad2"]}
+                  for domain, means in domain_means(methods["OpenCV StereoSGBM"]).items()}
     plot_curve(points, lineage, sgbm_lines, args.out / f"{model_name}_curve.png")
     card = CARD.format(
         model=model_name, steps=steps, total=steps + offset, source=source.name,
         history=lineage_table(lineage), hours=sum(segment.hours or 0.0 for segment in lineage),
         batch=config["batch_size"], averaging=averaging_note(config), curve=curve_table(points), demo=format_table(demo),
-        real=real_table(rows, means), val_scenes=", ".join(r["scene"] for r in rows),
+        domains=domain_table(methods), scenes=scene_table(methods),
+        val_scenes=", ".join(row["scene"] for domain, rows in methods["OpenCV StereoSGBM"].items()
+                             if domain != MOTORCYCLE for row in rows),
+        selection=selection_note(config), hardware=describe_hardware("cpu"),
         size_mb=target.stat().st_size / 1e6, config=yaml.safe_dump(config, sort_keys=False).strip(),
     )
     (args.out / f"{model_name}.md").write_text(card)
     print(card)
+
+
+def selection_note(config: dict) -> str:
+    """How the run chose ``best.ckpt``, in words."""
+    select = config.get("select")
+    if not select:
+        return "best EPE on the first validation set"
+    labels = select.get("labels") or ["the first validation set"]
+    return f"lowest mean {select.get('metric', 'epe')} over {', '.join(labels)}"
 
 
 def averaging_note(config: dict) -> str:
@@ -296,7 +297,7 @@ Every segment of training behind these weights (also stored in the safetensors m
 {history}
 
 - **Total:** {total:,} optimiser steps in {hours:.2f} h of training; exported from `{source}` of the
-  last run (best EPE on the real validation scenes), its step {steps:,}.
+  last run ({selection}), its step {steps:,}.
 - **Pre-training data:** the built-in generator (`acvstereo.data.synthetic`, exact disparity and
   occlusion; textures from scikit-image's photographs — never the Motorcycle pair — and procedural
   patterns), from a random backbone (no ImageNet weights offline).
@@ -308,11 +309,13 @@ Every segment of training behind these weights (also stored in the safetensors m
 
 ### Real training data and its licences
 
-Middlebury 2001 / 2005 / 2006 / 2014 (quarter resolution) and one ETH3D two-view scene, as listed in
-`../shared/data/real_train/README.md`. Middlebury data may be used and published with citation of the
-dataset papers (Scharstein et al., GCPR 2014; Scharstein & Pal, CVPR 2007; Hirschmüller & Scharstein,
-CVPR 2007; Scharstein & Szeliski, IJCV 2002); ETH3D is CC BY-NC-SA 4.0 (Schöps et al., CVPR 2017).
-**These weights inherit those terms** (non-commercial share-alike through the ETH3D scene).
+Middlebury 2001 / 2005 / 2006 / 2014 (quarter resolution), ETH3D two-view scenes and KITTI 2012 /
+2015 training frames, as listed in `../shared/data/real_train/README.md`. Middlebury data may be used
+and published with citation of the dataset papers (Scharstein et al., GCPR 2014; Scharstein & Pal,
+CVPR 2007; Hirschmüller & Scharstein, CVPR 2007; Scharstein & Szeliski, IJCV 2002); ETH3D is CC
+BY-NC-SA 4.0 (Schöps et al., CVPR 2017); KITTI is CC BY-NC-SA 3.0 (Geiger et al., CVPR 2012; Menze &
+Geiger, CVPR 2015). **These weights inherit those terms** (non-commercial share-alike through the
+ETH3D and KITTI data).
 Held out of training, for validation: {val_scenes}. The demo's Motorcycle pair (Middlebury 2014)
 is only evaluated, never trained or tuned on.
 
@@ -324,15 +327,22 @@ Scored over every pixel with finite ground truth; SGBM's holes filled from the l
 {demo}
 ```
 
-## Held-out real validation scenes, fp32 (full images, all pixels with ground truth)
+## Held-out real validation scenes by domain, fp32 (full images, all pixels with ground truth)
 
-{real}
+Measured on {hardware}. Per-domain means (each scene once; the count in brackets), with OpenCV
+StereoSGBM (searching 1.2× the scene's largest true disparity + 16) and, where given, the authors'
+PSMNet KITTI 2015 weights through `psmnet` (`scripts/compare_peers.py`):
+
+{domains}
+
+{scenes}
 
 ## Curve
 
 Validation during training, in each segment's precision (bf16 autocast is within ~0.05 px of the
-fp32 numbers above), carried from run to run in the safetensors metadata (`curve`); the real
-validation scenes are the same throughout. `{model}_curve.png` plots it with SGBM's level dashed.
+fp32 numbers above), carried from run to run in the safetensors metadata (`curve`); the six
+Middlebury scenes are the same throughout, ETH3D / KITTI / synthetic streets since the per-domain
+validation. `{model}_curve.png` plots it with SGBM's levels dashed.
 
 ![curve]({model}_curve.png)
 
