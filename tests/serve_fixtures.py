@@ -94,6 +94,11 @@ def start_server(folder: Path, *options: str, threads: int | None = None, timeou
     return server
 
 
+def folder_bytes(folder: Path) -> int:
+    """The bytes under ``folder`` as ``du`` counts them (files and folders), the way the server's cap does."""
+    return sum(path.lstat().st_size for path in folder.rglob("*"))
+
+
 def listening_addresses(port: int) -> set[str]:
     """The IPv4/IPv6 addresses (hex, as /proc/net shows them) with a socket listening on ``port``."""
     addresses = set()

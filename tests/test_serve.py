@@ -22,8 +22,8 @@ gradio_client = pytest.importorskip("gradio_client")
 httpx = pytest.importorskip("httpx")  # gradio_client's HTTP library
 
 from predict_fixtures import one_thread  # noqa: E402,F401  (autouse fixture: one torch thread)
-from serve_fixtures import (STARTUP_LIMIT_S, free_port, listening_addresses, save_as, shifted_pair,  # noqa: E402
-                            start_server)
+from serve_fixtures import (STARTUP_LIMIT_S, folder_bytes, free_port, listening_addresses, save_as,  # noqa: E402
+                            shifted_pair, start_server)
 
 from acvstereo import StereoMatcher  # noqa: E402
 from acvstereo.checkpoint import bundled_checkpoint  # noqa: E402
@@ -191,7 +191,7 @@ def test_a_server_file_that_was_not_uploaded_cannot_be_named(server, tmp_path):
     fn_index = next(dep["id"] for dep in config["dependencies"] if dep.get("api_name") == "match")
     named = {"path": str(secret), "orig_name": secret.name, "meta": {"_type": "gradio.FileData"}}
     data = [named, named, False, "fast_acvnet", "bundled weights", None, "fp32", False, None, None, None, None]
-    results = set((server.folder / "results").iterdir())
+    results = set(server.folder.glob("result-*"))
     joined = httpx.post(server.url + "gradio_api/queue/join",
                         json={"data": data, "fn_index": fn_index, "session_hash": "not-uploaded"})
     assert joined.status_code == 200
@@ -199,7 +199,31 @@ def test_a_server_file_that_was_not_uploaded_cannot_be_named(server, tmp_path):
                       timeout=120) as events:
         done = next(json.loads(line[5:]) for line in events.iter_lines() if "process_completed" in line)
     assert done["success"] is False
-    assert set((server.folder / "results").iterdir()) == results, "the request reached the matcher"
+    assert set(server.folder.glob("result-*")) == results, "the request reached the matcher"
+
+
+def test_the_folder_stays_under_max_cache_mb_and_the_latest_download_still_works(tmp_path):
+    """A server of its own with a cap of the examples (~2.8 MB) and about three requests' files
+    (~0.35 MB each): eight requests never take the folder above it, and the latest result's download
+    links still work while the first result's are gone."""
+    cap_mb = 4.0
+    server = start_server(tmp_path, "--max-megapixels", "0.02", "--max-cache-mb", str(cap_mb), threads=1)
+    try:
+        client = gradio_client.Client(server.url, verbose=False, download_files=False)
+        links = []
+        for index in range(8):
+            left, right = write_pair(tmp_path / "pairs", f"p{index}", "rgb", seed=200 + index, shift=4)
+            links.append(next(file["url"] for file in outputs(ask(client, left, right))["downloads"]
+                              if file["path"].endswith(".pfm")))
+            assert folder_bytes(server.folder) <= cap_mb * 1e6
+        latest = httpx.get(links[-1])
+        assert latest.status_code == 200
+        pfm = tmp_path / "latest.pfm"
+        pfm.write_bytes(latest.content)
+        assert read_pfm(pfm).shape == SIZE
+        assert httpx.get(links[0]).status_code in (403, 404), "the first result should have been removed"
+    finally:
+        server.stop()
 
 
 def _client_loop(server, folder: Path, index: int, expected: dict, latencies: list, failures: list) -> None:

@@ -1,8 +1,10 @@
 """``acvstereo serve``: the stereo-matching web page (Gradio; ``pip install acvstereo[web]``).
 
 It listens on 127.0.0.1 unless ``--host`` says otherwise and never opens a public share link. Uploads,
-results and the examples live in a private temporary folder (mode 0700) that is removed when the
-server stops (Ctrl+C or SIGTERM).
+results and the examples live in a private temporary folder (mode 0700), Gradio's cache: a request's
+files are removed once they are ``--keep-minutes`` old, and the oldest go first while the folder is
+above ``--max-cache-mb`` (see :class:`acvstereo.serve.cache.FileCache`); the folder is removed when
+the server stops (Ctrl+C or SIGTERM).
 """
 from __future__ import annotations
 
@@ -47,11 +49,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="requests matched at the same time (default 1; the others wait in the queue)")
     parser.add_argument("--queue-size", type=int, default=32,
                         help="requests that may wait (default 32); beyond it the page says the queue is full")
+    parser.add_argument("--max-cache-mb", type=float, default=500.0,
+                        help="most disk the uploads and results may take, in MB (default 500); above it the "
+                             "oldest requests' files are removed (never the latest result)")
+    parser.add_argument("--keep-minutes", type=float, default=60.0,
+                        help="how long a request's files stay downloadable, in minutes (default 60)")
     parser.set_defaults(func=run)
 
 
 def _check(args: argparse.Namespace) -> None:
-    for option in ("port", "max_megapixels", "max_upload_mb", "concurrency", "queue_size"):
+    for option in ("port", "max_megapixels", "max_upload_mb", "concurrency", "queue_size", "max_cache_mb",
+                   "keep_minutes"):
         if not getattr(args, option) > 0:
             raise InputError(f"--{option.replace('_', '-')} must be positive, got {getattr(args, option)}")
 
@@ -76,27 +84,28 @@ def _import_app() -> ModuleType:
     return app
 
 
-def _build(args: argparse.Namespace, folder: Path) -> tuple[gradio.Blocks, Path]:
-    """The page and its results folder; the default weights are loaded first, so that a bad
-    checkpoint fails here, before anything is served."""
-    # Gradio reads these when it is imported: uploads go to the private folder, nothing is reported home.
-    os.environ["GRADIO_TEMP_DIR"] = str(folder / "uploads")
+def _build(args: argparse.Namespace, folder: Path) -> gradio.Blocks:
+    """The page; the default weights are loaded first, so that a bad checkpoint fails here, before
+    anything is served."""
+    # Gradio reads these when it is imported: its cache is the private folder (results written there
+    # are served without a copy), nothing is reported home.
+    os.environ["GRADIO_TEMP_DIR"] = str(folder)
     os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"
     app = _import_app()
     from ..precision import available_precisions
+    from ..serve.cache import FileCache
     from ..serve.inference import Budget, MatcherPool
 
     pool = MatcherPool(args.device)
     matcher = pool.get(args.model, args.checkpoint[0] if args.checkpoint else None, args.precision)
-    results = folder / "results"
-    results.mkdir()
+    examples = app.write_examples(folder / "examples")
     settings = app.ServeSettings(
         model=args.model, checkpoints=tuple(args.checkpoint), precision=matcher.precision,
         precisions=tuple(available_precisions(args.device)), budget=Budget(int(args.max_megapixels * 1e6)),
-        max_upload_mb=args.max_upload_mb, concurrency=args.concurrency, results=results,
-        examples=app.write_examples(folder / "examples"),
+        max_upload_mb=args.max_upload_mb, concurrency=args.concurrency,
+        cache=FileCache(folder, int(args.max_cache_mb * 1e6), args.keep_minutes * 60), examples=examples,
     )
-    return app.build_app(settings, pool), results
+    return app.build_app(settings, pool)
 
 
 def _wait_for_stop() -> None:
@@ -111,17 +120,17 @@ def _wait_for_stop() -> None:
 def run(args: argparse.Namespace) -> int:
     _check(args)
     with _private_folder() as folder:
-        page, results = _build(args, folder)
+        page = _build(args, folder)
         page.queue(default_concurrency_limit=args.concurrency, max_size=args.queue_size)
         try:
             page.launch(server_name=args.host, server_port=args.port, share=False, prevent_thread_lock=True,
-                        quiet=True, max_file_size=int(args.max_upload_mb * 1e6), allowed_paths=[str(results)],
-                        run_history=False, enable_monitoring=False)
+                        quiet=True, max_file_size=int(args.max_upload_mb * 1e6), run_history=False,
+                        enable_monitoring=False)
         except OSError:
             raise AcvStereoError(f"cannot listen on {args.host}:{args.port} (in use, or not an address of this "
                                  f"machine): choose another --port or --host") from None
-        print(f"acvstereo serve: {page.local_url} (temporary files in {folder}, removed at exit; Ctrl+C stops)",
-              flush=True)
+        print(f"acvstereo serve: {page.local_url} (temporary files in {folder}, at most {args.max_cache_mb:g} MB, "
+              f"kept up to {args.keep_minutes:g} min, removed at exit; Ctrl+C stops)", flush=True)
         try:
             _wait_for_stop()
         finally:

@@ -19,8 +19,8 @@ from ..cli import USER_ERRORS, _one_line
 from ..errors import InputError
 from ..registry import list_models
 from ..visualize import colorize
-from .inference import (DOWNLOAD_SUFFIXES, VIEW_SUFFIX, Budget, MatcherPool, MatchRequest, MatchResult,
-                        new_result_folder, run_request)
+from .cache import FileCache
+from .inference import DOWNLOAD_SUFFIXES, VIEW_SUFFIX, Budget, MatcherPool, MatchRequest, MatchResult, run_request
 
 __all__ = ["ServeSettings", "build_app", "write_examples", "BUNDLED", "API_NAME"]
 
@@ -36,7 +36,8 @@ Upload = dict | None
 class ServeSettings:
     """What the page offers: the default model, checkpoints given on the command line (besides the
     bundled weights), the default and the available precisions, the size limits, how many requests
-    run at once, where results go and the examples (label -> left, right, ground truth, calibration)."""
+    run at once, the folder of uploads and results and the examples (label -> left, right, ground
+    truth, calibration)."""
 
     model: str
     checkpoints: tuple[str, ...]
@@ -45,7 +46,7 @@ class ServeSettings:
     budget: Budget
     max_upload_mb: float
     concurrency: int
-    results: Path
+    cache: FileCache
     examples: Mapping[str, tuple[str, str, str, str]] = field(default_factory=dict)
 
 
@@ -110,7 +111,9 @@ def _match_event(settings: ServeSettings, pool: MatcherPool):
                 precision=_choice(precision, settings.precisions, "precision"), downscale=bool(downscale),
                 ground_truth=_path(ground_truth), calib=_path(calib), focal=focal, baseline=baseline,
             )
-            result = run_request(request, pool, settings.budget, new_result_folder(settings.results))
+            uploads = (request.left, request.right, request.checkpoint, request.ground_truth, request.calib)
+            with settings.cache.request(uploads) as folder:
+                result = run_request(request, pool, settings.budget, folder)
         except USER_ERRORS as exc:
             raise gr.Error(html.escape(_one_line(exc), quote=False), duration=None, print_exception=False) from None
         return _results(request, result, pool.device)
@@ -205,8 +208,10 @@ def write_examples(folder: Path) -> dict[str, tuple[str, str, str, str]]:
 
 def build_app(settings: ServeSettings, pool: MatcherPool) -> gr.Blocks:
     """The page; ``pool`` holds the loaded models shared by all requests."""
-    # Gradio's copies of uploads and results are dropped after an hour, checked every ten minutes.
-    with gr.Blocks(title="acvstereo", analytics_enabled=False, delete_cache=(600, 3600)) as app:
+    # Gradio drops its files past the retention time even while no request comes (checked every ten
+    # minutes at most); the cache trims itself, size cap included, after every request.
+    keep = max(1, round(settings.cache.keep_seconds))
+    with gr.Blocks(title="acvstereo", analytics_enabled=False, delete_cache=(min(600, keep), keep)) as app:
         gr.Markdown(_intro(settings))
         with gr.Row():
             with gr.Column():

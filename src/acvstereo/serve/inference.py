@@ -8,11 +8,8 @@ a file.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import re
-import shutil
-import tempfile
 import threading
 import time
 from collections import OrderedDict
@@ -32,8 +29,8 @@ from ..pairs import split_side_by_side
 from ..predict import DEFAULT_MODEL, Prediction, StereoMatcher
 from ..visualize import disparity_range, error_map
 
-__all__ = ["Budget", "MatcherPool", "MatchRequest", "MatchResult", "run_request", "new_result_folder",
-           "RESULT_SUFFIXES", "DOWNLOAD_SUFFIXES", "VIEW_SUFFIX"]
+__all__ = ["Budget", "MatcherPool", "MatchRequest", "MatchResult", "run_request", "RESULT_SUFFIXES",
+           "DOWNLOAD_SUFFIXES", "VIEW_SUFFIX"]
 
 # What a request writes (the suffixes of `acvstereo predict`'s outputs) and which of them are offered
 # as downloads: disparity as PFM and KITTI 16-bit PNG, and the point cloud.
@@ -263,14 +260,3 @@ def run_request(request: MatchRequest, pool: MatcherPool, budget: Budget, folder
         result.error_map = stem.with_name(stem.name + "_error.png")
         write_png_rgb(result.error_map, error_map(prediction.disparity, *truth))
     return result
-
-
-def new_result_folder(root: Path, keep_seconds: float = 3600.0) -> Path:
-    """A fresh private folder under ``root`` for one request's outputs; folders older than
-    ``keep_seconds`` (results nobody can still be downloading) are removed first."""
-    cutoff = time.time() - keep_seconds
-    for old in root.glob("result-*"):
-        with contextlib.suppress(FileNotFoundError):  # a concurrent request removed it first
-            if old.stat().st_mtime < cutoff:
-                shutil.rmtree(old, ignore_errors=True)
-    return Path(tempfile.mkdtemp(prefix="result-", dir=root))
