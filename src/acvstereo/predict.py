@@ -6,12 +6,18 @@ ImageNet-normalised. The pair is padded to the model's ``input_multiple`` on the
 zeros after normalisation** — the padding of the authors' KITTI test script, i.e. what the released
 KITTI checkpoints were evaluated with; a zero (mean-colour) border is featureless in both views, so it
 adds no false matches, and rows/columns added at the top/right are cropped off the output exactly.
+
+The network's disparities end at ``max_disp`` (192 px) in the pixels it matches: a pair whose result
+crowds the top of that range warns (:func:`range_warning` states the rule), and ``scale="auto"``
+matches each pair at the largest scale whose disparities fit (:func:`fitting_scale`).
 """
 from __future__ import annotations
 
+import math
 import os
+import warnings
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -24,7 +30,9 @@ from .precision import PRECISIONS, autocast, prepare_model, resolve_precision
 from .registry import create_model, model_entry
 from .visualize import colorize
 
-__all__ = ["StereoMatcher", "Prediction", "bundled_checkpoint", "normalized_input", "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
+__all__ = ["StereoMatcher", "Prediction", "DisparityRangeWarning", "bundled_checkpoint", "normalized_input",
+           "range_warning", "expected_disparity", "fitting_scale", "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD",
+           "MIN_SIDE"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -33,6 +41,24 @@ MIN_SIDE = 16
 # The model whose weights ship inside the package (acvstereo/weights/): what StereoMatcher() runs.
 DEFAULT_MODEL = "fast_acvnet"
 BACKENDS = ("torch", "onnxruntime")
+# The range warning: more than TOP_SHARE of the valid pixels within TOP_BAND_PX of max_disp. The band
+# is wider than the last levels because out-of-range parts rarely come out at the limit itself: the
+# bundled weights match a 176 px shift exactly but put one of 184 px or more at 90 to 110 px, so the
+# sign left in the result is a crowd of pixels just under the limit, where the scene crosses it.
+TOP_BAND_PX = 16
+TOP_SHARE = 0.01
+# scale="auto": the scale that brings the expected largest disparity to AUTO_MARGIN of max_disp (below
+# the top band); without a calibration, that disparity is the AUTO_PERCENTILE-th percentile of a pass at
+# AUTO_PROBE_SCALE (1/16 of the pixels, disparities up to 4 max_disp), or larger to keep
+# AUTO_PROBE_MIN_SIDE px a side on small images.
+AUTO_MARGIN = 0.9
+AUTO_PERCENTILE = 99.5
+AUTO_PROBE_SCALE = 0.25
+AUTO_PROBE_MIN_SIDE = 64
+
+
+class DisparityRangeWarning(UserWarning):
+    """A result crowds the top of the disparity range: nearer parts of the scene are probably beyond it."""
 
 
 def _resolve_device(device: str | torch.device) -> torch.device:
@@ -61,12 +87,14 @@ class Prediction:
     """The result for one stereo pair, at the input's size and in input pixels.
 
     ``disparity``: float32 H×W; ``confidence``: float32 H×W in [0, 1] (the model's own estimate);
-    ``image``: the left image as float RGB H×W×3 in [0, 1] (colours the point cloud).
+    ``image``: the left image as float RGB H×W×3 in [0, 1] (colours the point cloud); ``scale``: the
+    scale the pair was matched at (the one asked for, or the one ``scale="auto"`` chose).
     """
 
     disparity: np.ndarray
     confidence: np.ndarray
     image: np.ndarray
+    scale: float = 1.0
 
     def depth(self, focal_px: float, baseline: float, doffs: float = 0.0) -> np.ndarray:
         """Depth in the unit of ``baseline`` (0 where the disparity is invalid); see ``geometry``."""
@@ -139,14 +167,19 @@ def _as_pairs(left: Any, right: Any) -> list[tuple[np.ndarray, np.ndarray]]:
     return pairs
 
 
-def _check_scale(scale: float, height: int, width: int) -> tuple[int, int]:
-    """The scaled ``(H, W)``; clear errors for a bad scale or an image too small to match."""
+def _scale_value(scale: Any) -> float:
+    """A numeric ``scale`` as a float; a clear error for anything else (``"auto"`` is handled before)."""
     try:
-        scale = float(scale)
+        value = float(scale)
     except (TypeError, ValueError):
-        raise InputError(f"scale must be a number, got {scale!r}") from None
-    if not np.isfinite(scale) or scale <= 0:
-        raise InputError(f"scale must be a positive number, got {scale}")
+        raise InputError(f"scale must be a positive number or 'auto', got {scale!r}") from None
+    if not np.isfinite(value) or value <= 0:
+        raise InputError(f"scale must be a positive number or 'auto', got {scale!r}")
+    return value
+
+
+def _check_scale(scale: float, height: int, width: int) -> tuple[int, int]:
+    """The scaled ``(H, W)``; a clear error for an image too small to match at ``scale``."""
     scaled = round(height * scale), round(width * scale)
     if min(scaled) < MIN_SIDE:
         raise InputError(
@@ -158,6 +191,49 @@ def _check_scale(scale: float, height: int, width: int) -> tuple[int, int]:
 
 def _chunks(items: list, size: int) -> list[list]:
     return [items[start:start + size] for start in range(0, len(items), size)]
+
+
+def _matched_disparities(prediction: Prediction) -> np.ndarray:
+    """The valid (positive) disparities of ``prediction`` in the pixels the network matched."""
+    width = prediction.disparity.shape[1]
+    valid = prediction.disparity[prediction.disparity > 0]
+    return valid * (round(width * prediction.scale) / width)
+
+
+def range_warning(prediction: Prediction, max_disp: int = 192) -> str | None:
+    """Why ``prediction`` is probably out of range, or None: the rule is more than ``TOP_SHARE`` (1 %)
+    of its valid pixels within ``TOP_BAND_PX`` (16 px) of ``max_disp``, in the pixels matched."""
+    matched = _matched_disparities(prediction)
+    share = float(np.mean(matched >= max_disp - TOP_BAND_PX)) if matched.size else 0.0
+    if share <= TOP_SHARE:
+        return None
+    return (f"{share:.1%} of the valid pixels are within {TOP_BAND_PX} px of the {max_disp} px disparity limit "
+            f"(the warning's rule: more than {TOP_SHARE:.0%}), at scale {prediction.scale:g}: nearer parts of the "
+            f"scene are probably beyond the limit and come out wrong; match at a smaller scale (--scale 0.5 / "
+            f"scale=0.5), or let --scale auto / scale='auto' choose it")
+
+
+def expected_disparity(calib: Mapping[str, Any], width: int) -> float | None:
+    """The largest disparity a Middlebury calibration expects in an image ``width`` px wide: its
+    ``vmax`` (a tight bound), else its ``ndisp`` (a conservative one), rescaled from the calibration's
+    own ``width`` where it gives one; None for a calibration with neither (KITTI's)."""
+    bound = calib.get("vmax") or calib.get("ndisp")
+    if not bound:
+        return None
+    return float(bound) * width / calib["width"] if calib.get("width") else float(bound)
+
+
+def fitting_scale(disparity: float, max_disp: int = 192) -> float:
+    """The largest scale ≤ 1, in hundredths, that brings a ``disparity`` (input px) to at most
+    ``AUTO_MARGIN`` × ``max_disp`` matched px."""
+    if disparity <= 0:
+        return 1.0
+    # The 1e-9 keeps an exact hundredth (0.72 for 240 px) from flooring to the one below.
+    return min(1.0, max(0.01, math.floor(100 * AUTO_MARGIN * max_disp / disparity + 1e-9) / 100))
+
+
+def _probe_scale(height: int, width: int) -> float:
+    return min(1.0, max(AUTO_PROBE_SCALE, AUTO_PROBE_MIN_SIDE / min(height, width)))
 
 
 class StereoMatcher:
@@ -191,6 +267,8 @@ class StereoMatcher:
             raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.device = _resolve_device(device)
         self.model_name = model
+        self.max_disp = int(max_disp)
+        self._range_warned = False
         self.input_multiple = int(entry.input_multiple)
         self.backend = backend
         if backend == "onnxruntime":
@@ -206,7 +284,8 @@ class StereoMatcher:
             self.model = prepare_model(network.eval().to(self.device), self.precision)
 
     def predict(
-        self, left: Any, right: Any, scale: float = 1.0, batch_size: int = 4
+        self, left: Any, right: Any, scale: float | str = 1.0, batch_size: int = 4,
+        calib: Mapping[str, Any] | None = None,
     ) -> Prediction | list[Prediction]:
         """Disparity and confidence for one pair (a ``Prediction``) or a batch (a list of them).
 
@@ -216,20 +295,66 @@ class StereoMatcher:
         pair before matching (e.g. 0.5 for speed); the disparity is resized back to the input size and
         multiplied by ``1/scale``, so it is always in input pixels. Equal-size pairs of a batch run
         ``batch_size`` at a time.
+
+        ``scale="auto"`` matches each pair at the largest scale ≤ 1 whose disparities fit the range:
+        ``fitting_scale`` of the disparity that ``calib`` (a Middlebury calibration as
+        ``acvstereo.io.read_middlebury_calib`` reads it) expects (``expected_disparity``), else of the
+        99.5th percentile of a quick pass at about 1/4 of the size; ``Prediction.scale`` says which.
+        The first result that crowds the top of the range (``range_warning``) warns, once per matcher,
+        with a ``DisparityRangeWarning``.
         """
+        if calib is not None and scale != "auto":
+            raise InputError("calib is read by scale='auto' only")
         batch = _is_batch(left)
         pairs = _as_pairs(left, right)
+        scales = self._auto_scales(pairs, calib, batch_size) if scale == "auto" else self._scales(pairs, scale)
+        groups: dict[tuple, list[int]] = {}
+        for index, ((image, _), pair_scale) in enumerate(zip(pairs, scales)):
+            groups.setdefault((image.shape, pair_scale), []).append(index)
         results: list[Prediction | None] = [None] * len(pairs)
+        for (_, pair_scale), indices in groups.items():
+            for index, prediction in zip(indices, self._run([pairs[i] for i in indices], pair_scale, batch_size)):
+                results[index] = prediction
+        for prediction in results:
+            self._warn_if_out_of_range(prediction)
+        return results if batch else results[0]
+
+    def _scales(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], scale: Any) -> list[float]:
+        """A numeric ``scale`` for every pair, checked for all of them before the network runs."""
+        value = _scale_value(scale)
+        for image, _ in pairs:
+            _check_scale(value, *image.shape[:2])
+        return [value] * len(pairs)
+
+    def _auto_scales(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], calib: Mapping[str, Any] | None,
+                     batch_size: int) -> list[float]:
+        """``scale="auto"``: every pair's scale, from ``calib`` or from a quick low-resolution pass."""
+        expected = [expected_disparity(calib, image.shape[1]) if calib else None for image, _ in pairs]
         by_size: dict[tuple[int, ...], list[int]] = {}
         for index, (image, _) in enumerate(pairs):
-            by_size.setdefault(image.shape, []).append(index)
+            if expected[index] is None:
+                by_size.setdefault(image.shape, []).append(index)
         for (height, width, _), indices in by_size.items():
-            scaled = _check_scale(scale, height, width)
-            for chunk in _chunks(indices, max(1, int(batch_size))):
-                disparity, confidence = self._match([pairs[i] for i in chunk], scaled)
-                for row, index in enumerate(chunk):
-                    results[index] = Prediction(disparity[row], confidence[row], pairs[index][0])
-        return results if batch else results[0]
+            probes = self._run([pairs[i] for i in indices], _probe_scale(height, width), batch_size)
+            for index, probe in zip(indices, probes):
+                valid = probe.disparity[probe.disparity > 0]
+                expected[index] = float(np.percentile(valid, AUTO_PERCENTILE)) if valid.size else 0.0
+        return [fitting_scale(disparity, self.max_disp) for disparity in expected]
+
+    def _run(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], scale: float, batch_size: int) -> list[Prediction]:
+        """Predictions for equal-size pairs matched at ``scale``, ``batch_size`` at a time."""
+        scaled = _check_scale(scale, *pairs[0][0].shape[:2])
+        predictions = []
+        for chunk in _chunks(list(pairs), max(1, int(batch_size))):
+            disparity, confidence = self._match(chunk, scaled)
+            predictions += [Prediction(disparity[row], confidence[row], left, scale)
+                            for row, (left, _) in enumerate(chunk)]
+        return predictions
+
+    def _warn_if_out_of_range(self, prediction: Prediction) -> None:
+        if not self._range_warned and (message := range_warning(prediction, self.max_disp)):
+            self._range_warned = True
+            warnings.warn(message, DisparityRangeWarning, stacklevel=3)
 
     def _forward(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.model is None:

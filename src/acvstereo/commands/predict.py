@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
@@ -51,7 +52,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     model.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, …")
     model.add_argument("--max-disp", default="192", help="maximum disparity (default 192)")
     model.add_argument("--precision", default="fp32", help="fp32 (exact), fp32-fast, bf16 or fp16")
-    model.add_argument("--scale", default="1.0", help="resize the pair before matching (e.g. 0.5)")
+    model.add_argument("--scale", default="1.0",
+                       help="resize the pair before matching (e.g. 0.5), or auto: the largest scale <= 1 whose "
+                            "disparities fit --max-disp, from --calib's vmax/ndisp (Middlebury) or a quick pass at "
+                            "1/4 size; the scale used is printed per pair")
     outputs = parser.add_argument_group("outputs")
     outputs.add_argument("--pfm", action="store_true", help="disparity as NAME.pfm")
     outputs.add_argument("--png16", action="store_true", help="disparity as KITTI uint16 PNG (×256) NAME.png")
@@ -78,6 +82,17 @@ def _number(text: str | None, option: str, kind: Callable = float) -> float | No
     if not np.isfinite(value) or value <= 0:
         raise InputError(f"{option} must be positive, got {text!r}")
     return value
+
+
+def _scale(text: str) -> float | str:
+    """``--scale``: a positive number, or ``auto``."""
+    if text == "auto":
+        return "auto"
+    try:
+        float(text)
+    except ValueError:
+        raise InputError(f"--scale must be a number or 'auto', got {text!r}") from None
+    return _number(text, "--scale")
 
 
 def _check_backend(args: argparse.Namespace) -> None:
@@ -222,18 +237,28 @@ def _files(pair: StereoPair) -> str:
     return ", ".join(map(str, sides)) or "decoded frames"
 
 
-def _predict_pairs(matcher, pairs: Iterable[StereoPair], write: Callable, *, scale: float, total: int,
-                   progress: bool) -> tuple[int, list[PairFailure]]:
-    """Predict and write every pair; one that cannot be read or matched is recorded, not fatal."""
+def _predict_pairs(matcher, pairs: Iterable[StereoPair], write: Callable, *, scale: float | str,
+                   calib: dict | None, total: int, progress: bool) -> tuple[int, list[PairFailure]]:
+    """Predict and write every pair; one that cannot be read or matched is recorded, not fatal. With
+    ``--scale auto`` each pair's scale is printed; the first pair out of range is named on stderr."""
     from tqdm import tqdm
 
-    written, failures = 0, []
+    from ..predict import DisparityRangeWarning, range_warning
+
+    written, failures, warned = 0, [], False
     for pair in tqdm(pairs, total=total, desc="predict", unit="pair", disable=None if progress else True):
         try:
-            prediction = matcher.predict(pair.left, pair.right, scale=scale)
+            with warnings.catch_warnings():  # said here instead, with the pair's name
+                warnings.simplefilter("ignore", DisparityRangeWarning)
+                prediction = matcher.predict(pair.left, pair.right, scale=scale, calib=calib)
         except (AcvStereoError, OSError) as exc:
             failures.append(PairFailure(pair.name, _files(pair), " ".join(str(exc).split())))
             continue
+        if scale == "auto":
+            tqdm.write(f"{pair.name}: matched at scale {prediction.scale:g} (--scale auto)")
+        if not warned and (message := range_warning(prediction, matcher.max_disp)):
+            warned = True
+            tqdm.write(f"acvstereo predict: warning: {pair.name}: {message}", file=sys.stderr)
         write(prediction, pair.name)
         written += 1
     return written, failures
@@ -255,10 +280,11 @@ def run(args: argparse.Namespace) -> int:
     from ..predict import StereoMatcher
 
     _check_backend(args)
-    scale = _number(args.scale, "--scale")
+    scale = _scale(args.scale)
     max_disp = int(_number(args.max_disp, "--max-disp", int))
     pairs = _resolve_pairs(args)
     camera = _resolve_camera(args)
+    calib = _read_calib(args.calib) if args.calib and scale == "auto" else None
     suffixes = _output_suffixes(args)
     folder = _prepare_output_dir(args.output)
     if not args.overwrite:
@@ -270,7 +296,7 @@ def run(args: argparse.Namespace) -> int:
         written, failures = _predict_pairs(
             matcher, shard(pairs, context), lambda prediction, name: _write_outputs(
                 prediction, folder / name, suffixes, camera),
-            scale=scale, total=shard_size(len(pairs), context), progress=context.is_main)
+            scale=scale, calib=calib, total=shard_size(len(pairs), context), progress=context.is_main)
         every_written = gather_objects(written, context)
         every_failure = [failure for part in gather_objects(failures, context) for failure in part]
     finally:
