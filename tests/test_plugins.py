@@ -116,6 +116,21 @@ def test_fast_acv_plugins_forward_and_backward(name):
     assert model.volume.sampler.k == 8
 
 
+@pytest.mark.parametrize("name, height, width, options", [
+    ("psmnet", 16, 32, {}), ("gwcnet_vap", 16, 32, {}), ("psmnet_fast_acv", 32, 64, {"k": 8})])
+def test_eval_confidence_of_each_prediction_stage(name, height, width, options):
+    torch.manual_seed(0)
+    model = create_model(name, max_disp=64, **options).eval()
+    left, right = _pair(height, width)
+    with torch.no_grad():
+        (plain,) = model(left, right)
+        disparity, confidence = model(left, right, return_confidence=True)
+    assert torch.allclose(disparity, plain, atol=1e-4)
+    assert confidence.shape == plain.shape and 0 <= confidence.min() and confidence.max() <= 1
+    with pytest.raises(ValueError, match="eval mode"):
+        model.train()(left, right, return_confidence=True)
+
+
 def test_attention_supervision_is_a_training_setting():
     supervised, unsupervised = create_model("gwc_att_hg_s"), create_model("gwc_att_hg")
     assert supervised.supervise_attention and not unsupervised.supervise_attention

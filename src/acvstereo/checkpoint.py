@@ -2,7 +2,8 @@
 
 Accepted inputs: the authors' released format ``{'model': {'module.<key>': tensor}, 'epoch', ...}``,
 a bare state dict (with or without the ``module.`` prefix), our own training checkpoints (same
-``{'model': ...}`` layout) and safetensors files. Everything is loaded with
+``{'model': ...}`` layout), safetensors files, and the released PSMNet and GwcNet checkpoints, whose
+keys are renamed to ours (``RELEASED_LAYOUTS``). Everything is loaded with
 ``torch.load(..., weights_only=True)``: no pickled code is ever run. A file that cannot be used is
 one ``CheckpointError`` line that says which of these it is: not a checkpoint at all, truncated or
 corrupt, a pickle that needs code, the weights of another architecture, or an incomplete state dict.
@@ -20,7 +21,7 @@ import zipfile
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import torch
 from torch import nn
@@ -36,6 +37,8 @@ __all__ = [
     "read_state_dict",
     "load_checkpoint",
     "detect_architecture",
+    "released_layout",
+    "RELEASED_LAYOUTS",
     "save_checkpoint",
     "state_dict_signature",
 ]
@@ -197,11 +200,11 @@ def _state_of(ckpt: Mapping[str, Any], path) -> dict[str, torch.Tensor]:
     state = ckpt["model"]
     if not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise CheckpointError(f"{path}: the 'model' entry holds values that are not tensors")
-    return _strip_prefix(state)
+    return _to_own_layout(_strip_prefix(state))
 
 
 def read_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
-    """The bare state dict (no ``module.`` prefix) of a checkpoint file."""
+    """The bare state dict (no ``module.`` prefix) of a checkpoint file, in our key layout."""
     return _state_of(read_checkpoint(path), path)
 
 
@@ -222,10 +225,84 @@ def _match_architecture(state: Mapping[str, torch.Tensor]) -> str | None:
     return next((name for name in list_models() if _registered_signature(name) == signature), None)
 
 
+# ----------------------------------------------------------------------------- released layouts
+
+_Rule = tuple[str, str | Callable[[re.Match[str]], str]]
+
+
+def _numbered(prefix: str, first: int) -> Callable[[re.Match[str]], str]:
+    """A replacement that turns the released module number (from ``first``) into our list index."""
+    return lambda match: f"{prefix}.{int(match[1]) - first}."
+
+
+# The released PSMNet and GwcNet keep every module at the top of one class; ours groups them by
+# stage (features: backbone + SPP; aggregation: stem, hourglasses, heads). Each rule renames a
+# released module path (first matching rule wins); the tensors and their shapes are the same.
+_BACKBONE: _Rule = (r"^feature_extraction\.(firstconv|layer[1-4])\.", r"feature_extraction.backbone.\1.")
+_STEM: _Rule = (r"^dres([01])\.", r"aggregation.dres\1.")
+_HOURGLASSES: _Rule = (r"^dres([2-4])\.", _numbered("aggregation.hourglasses", 2))
+# Released SPP branches are Sequential(AvgPool2d, convbn, ReLU); ours pools functionally (the pool
+# is clamped to small maps), so the convbn is entry 0, not 1.
+_SPP: _Rule = (r"^feature_extraction\.branch([1-4])\.1\.", r"feature_extraction.spp.branch\1.0.")
+
+RELEASED_LAYOUTS: dict[str, tuple[_Rule, ...]] = {
+    # JiaRenChang/PSMNet models/stackhourglass.py: heads classif1..3.
+    "psmnet": (_BACKBONE, _SPP, _STEM, _HOURGLASSES, (r"^classif([1-3])\.", _numbered("aggregation.heads", 1))),
+    # xy-guo/GwcNet models/gwcnet.py (GwcNet-gc): heads classif0..3.
+    "gwcnet": (_BACKBONE, _STEM, _HOURGLASSES, (r"^classif([0-3])\.", _numbered("aggregation.heads", 0))),
+}
+
+
+def _rename(key: str, rules: tuple[_Rule, ...]) -> str:
+    for pattern, replacement in rules:
+        renamed, count = re.subn(pattern, replacement, key, count=1)
+        if count:
+            return renamed
+    return key
+
+
+def _from_released(state: Mapping[str, torch.Tensor], name: str) -> dict[str, torch.Tensor] | None:
+    """``state`` (no ``module.`` prefix) in our layout if it is a released ``name`` state dict, else None.
+
+    BatchNorm counters that the checkpoint lacks (PyTorch < 0.4.1 had none) are set to 0, as
+    BatchNorm itself does when it loads such an old state dict.
+    """
+    renamed = {_rename(key, RELEASED_LAYOUTS[name]): value for key, value in state.items()}
+    if renamed.keys() == state.keys():
+        return None
+    expected = _registered_signature(name)
+    for key, _ in expected:
+        if key.endswith(".num_batches_tracked") and key not in renamed:
+            renamed[key] = torch.zeros((), dtype=torch.long)
+    return renamed if state_dict_signature(renamed) == expected else None
+
+
+def _match_released(state: Mapping[str, torch.Tensor]) -> tuple[str, dict[str, torch.Tensor]] | None:
+    """(model name, ``state`` in our layout) if ``state`` (no prefix) has a released layout, else None."""
+    for name in RELEASED_LAYOUTS:
+        renamed = _from_released(state, name)
+        if renamed is not None:
+            return name, renamed
+    return None
+
+
+def released_layout(state: Mapping[str, torch.Tensor]) -> str | None:
+    """The registered model whose authors' key layout (``RELEASED_LAYOUTS``) ``state`` is in, or None
+    for any other layout: ours, which the ACV family's released checkpoints share."""
+    match = _match_released(_strip_prefix(state))
+    return None if match is None else match[0]
+
+
+def _to_own_layout(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    match = _match_released(state)
+    return state if match is None else match[1]
+
+
 def detect_architecture(path_or_state: str | os.PathLike | Mapping[str, torch.Tensor]) -> str | None:
-    """The registered model name whose state-dict keys and shapes equal the checkpoint's, or None."""
+    """The registered model name whose state-dict keys and shapes equal the checkpoint's (released
+    layouts renamed to ours first), or None."""
     if isinstance(path_or_state, Mapping):
-        state = _strip_prefix(path_or_state)
+        state = _to_own_layout(_strip_prefix(path_or_state))
     else:
         state = read_state_dict(path_or_state)
     return _match_architecture(state)

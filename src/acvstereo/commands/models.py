@@ -37,17 +37,23 @@ def count_parameters(state: dict) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from ..checkpoint import detect_architecture, read_checkpoint, read_state_dict
+    from ..checkpoint import detect_architecture, read_checkpoint, read_state_dict, released_layout
 
     path = Path(args.checkpoint)
     checkpoint = read_checkpoint(path)
     state = read_state_dict(path)
     architecture = detect_architecture(state)
+    layout = released_layout(checkpoint["model"])
     print(f"file:          {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     print(f"architecture:  {architecture or 'unknown (matches no registered model)'}")
+    if layout:
+        added = len(state) - len(checkpoint["model"])
+        counters = f"; {added} missing BatchNorm counters set to 0" if added else ""
+        print(f"key layout:    the authors' released {layout} (renamed to ours when loaded{counters})")
     print(f"parameters:    {count_parameters(state):,}")
-    print(f"tensors:       {len(state)}")
+    print(f"tensors:       {len(checkpoint['model'])}")
     print(f"epoch:         {checkpoint.get('epoch', 'not recorded')}")
-    others = sorted(k for k in checkpoint if k not in ("model", "epoch"))
+    # A released {'state_dict': ...} file's state dict is also read as its 'model' entry.
+    others = sorted(k for k in checkpoint if k not in ("model", "epoch") and checkpoint[k] is not checkpoint["model"])
     print(f"other entries: {', '.join(others) or 'none'}")
     return 0

@@ -23,6 +23,7 @@ from ..modules.patch_attention import (
     patch_conv,
 )
 from ..modules.regression import (
+    CONFIDENCE_RADIUS,
     cost_head,
     predict_disparity,
     upsampled_regression,
@@ -37,8 +38,6 @@ __all__ = ["ACVNet", "acvnet", "acvnet_small"]
 NUM_GROUPS = 40
 CONCAT_CHANNELS = 32
 AGGREGATION_CHANNELS = 32
-# Confidence = probability mass within this many disparity levels of the estimate.
-CONFIDENCE_RADIUS = 2.0
 
 
 class ACVNet(nn.Module):

@@ -28,7 +28,8 @@ class CostVolumeNet(nn.Module):
 
     Outputs (lists of ``[B,H,W]``): train ``[pred_attention, pred0, ..., predN]`` where
     ``pred_attention`` is present only if ``supervise_attention`` (and attention is not frozen);
-    eval ``[predN]``; attention-only ``[pred_attention]``. ``loss_weights`` matches the train outputs.
+    eval ``[predN]`` (``[predN, confidence]`` with ``return_confidence``); attention-only
+    ``[pred_attention]``. ``loss_weights`` matches the train outputs.
     """
 
     def __init__(
@@ -88,21 +89,28 @@ class CostVolumeNet(nn.Module):
     @in_stage("regression")  # the plug-in heads up-sample and regress in one
     def predict(
         self, costs: list[torch.Tensor], left: StereoFeatures, right: StereoFeatures,
-        attention: Attention | None, size: tuple[int, int],
+        attention: Attention | None, size: tuple[int, int], return_confidence: bool = False,
     ) -> list[torch.Tensor]:
         """Stage 4: full-resolution disparities in the output order of the class docstring."""
         if self.attention_only:
             return [self.prediction.attention_disparity(attention, size)]
+        if return_confidence:
+            return list(self.prediction.disparity_and_confidence(costs[-1], left, right, attention, size))
         outputs = self.prediction(costs, left, right, attention, size)
         if self.training and self.supervise_attention and not self.freeze_attention:
             outputs.insert(0, self.prediction.attention_disparity(attention, size))
         return outputs
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> list[torch.Tensor]:
+    def forward(self, left: torch.Tensor, right: torch.Tensor, return_confidence: bool = False) -> list[torch.Tensor]:
+        """Disparities (class docstring); ``return_confidence=True`` (eval, complete model) returns
+        ``[disparity, confidence]``, confidence ``[B,H,W]`` in [0, 1] (``StereoMatcher`` asks for it)."""
         check_stereo_pair(left, right, self.input_multiple)
+        if return_confidence and (self.training or self.attention_only):
+            raise ValueError("return_confidence needs eval mode and the complete model (not attention_only)")
         frozen = torch.no_grad() if self.freeze_attention else contextlib.nullcontext()
         with frozen:
             features_left, features_right = self.features(left, right)
         volume, attention = self.cost_volume(features_left, features_right)
         costs = [] if volume is None else self.aggregate(volume)
-        return self.predict(costs, features_left, features_right, attention, tuple(left.shape[-2:]))
+        return self.predict(costs, features_left, features_right, attention, tuple(left.shape[-2:]),
+                            return_confidence)

@@ -16,8 +16,10 @@ from torch import nn
 
 from .feature_mobilenet import stem_block
 from .pipeline_types import Attention, StereoFeatures
-from .regression import disparity_regression, predict_disparity
-from .topk_regression import attention_regression, topk_regression
+from .regression import (
+    CONFIDENCE_RADIUS, disparity_regression, predict_disparity, probability_near, upsampled_regression,
+)
+from .topk_regression import attention_regression, hypothesis_confidence, topk_regression
 from .vap import VolumeAttentionPropagation
 
 __all__ = ["SoftArgminPrediction", "VAPPrediction", "HypothesisPrediction"]
@@ -29,7 +31,8 @@ class SoftArgminPrediction(nn.Module):
     """Each ``[B,1,D/4,H/4,W/4]`` cost → ``[B,H,W]`` by up-sampling to ``max_disp`` levels.
 
     Every prediction stage is called as ``stage(costs, left, right, attention, size)`` with the
-    views' :class:`StereoFeatures` and the cost volume's :class:`Attention` (or None).
+    views' :class:`StereoFeatures` and the cost volume's :class:`Attention` (or None), and has
+    ``disparity_and_confidence(cost, left, right, attention, size)`` for the final cost in eval.
     """
 
     def __init__(self, max_disp: int) -> None:
@@ -41,6 +44,14 @@ class SoftArgminPrediction(nn.Module):
         attention: Attention | None, size: tuple[int, int],
     ) -> list[torch.Tensor]:
         return [predict_disparity(cost, self.max_disp, size) for cost in costs]
+
+    def disparity_and_confidence(
+        self, cost: torch.Tensor, left: StereoFeatures, right: StereoFeatures,
+        attention: Attention | None, size: tuple[int, int],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[B,H,W]`` disparity and confidence (probability mass within ``CONFIDENCE_RADIUS`` levels
+        of it), in row chunks as ACVNet's eval: the full-resolution volume is never held whole."""
+        return upsampled_regression(cost, self.max_disp, size, CONFIDENCE_RADIUS)
 
     def attention_disparity(self, attention: Attention, size: tuple[int, int]) -> torch.Tensor:
         """The supervised attention estimate: the attention logits predicted like a cost."""
@@ -57,17 +68,29 @@ class VAPPrediction(SoftArgminPrediction):
         self.beta = nn.Parameter(2 * torch.ones(1))
         self.propagation = VolumeAttentionPropagation()
 
+    def _probability(
+        self, cost: torch.Tensor, guides: tuple[torch.Tensor, torch.Tensor], size: tuple[int, int]
+    ) -> torch.Tensor:
+        """``[B,max_disp,H,W]`` probabilities of the up-sampled, propagated volume."""
+        volume = F.interpolate(cost, size=(self.max_disp, *size), mode="trilinear", align_corners=False)
+        volume, _ = self.propagation(volume, *guides, self.gamma, self.beta)
+        return F.softmax(volume.squeeze(1), dim=1)
+
     def forward(
         self, costs: list[torch.Tensor], left: StereoFeatures, right: StereoFeatures,
         attention: Attention | None, size: tuple[int, int],
     ) -> list[torch.Tensor]:
-        guide_left, guide_right = self.stem(left.image), self.stem(right.image)
-        outputs = []
-        for cost in costs:
-            volume = F.interpolate(cost, size=(self.max_disp, *size), mode="trilinear", align_corners=False)
-            volume, _ = self.propagation(volume, guide_left, guide_right, self.gamma, self.beta)
-            outputs.append(disparity_regression(F.softmax(volume.squeeze(1), dim=1)))
-        return outputs
+        guides = self.stem(left.image), self.stem(right.image)
+        return [disparity_regression(self._probability(cost, guides, size)) for cost in costs]
+
+    def disparity_and_confidence(
+        self, cost: torch.Tensor, left: StereoFeatures, right: StereoFeatures,
+        attention: Attention | None, size: tuple[int, int],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Disparity and confidence of the propagated volume (the full-resolution volume is VAP's input)."""
+        probability = self._probability(cost, (self.stem(left.image), self.stem(right.image)), size)
+        disparity = disparity_regression(probability)
+        return disparity, probability_near(probability, disparity, CONFIDENCE_RADIUS)
 
 
 def _upsample(disparity: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -86,6 +109,18 @@ class HypothesisPrediction(nn.Module):
     ) -> list[torch.Tensor]:
         disparities = attention.hypotheses.disparities
         return [_upsample(topk_regression(cost.squeeze(1), disparities, self.top), size) for cost in costs]
+
+    def disparity_and_confidence(
+        self, cost: torch.Tensor, left: StereoFeatures, right: StereoFeatures,
+        attention: Attention | None, size: tuple[int, int],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fast-ACVNet's confidence: the hypotheses' probability mass within one 1/4-resolution level
+        of the estimate, bilinearly up-sampled."""
+        disparities = attention.hypotheses.disparities
+        estimate = topk_regression(cost.squeeze(1), disparities, self.top)
+        confidence = hypothesis_confidence(F.softmax(cost.squeeze(1), dim=1), disparities, estimate)
+        confidence = F.interpolate(confidence, size=size, mode="bilinear", align_corners=False)
+        return _upsample(estimate, size), confidence.squeeze(1).clamp(0.0, 1.0)
 
     def attention_disparity(self, attention: Attention, size: tuple[int, int]) -> torch.Tensor:
         """Softmax over the hypotheses' attention logits, weighted sum of the hypotheses."""

@@ -23,6 +23,7 @@ from .conv3d import Conv3d
 from .conv_bn import convbn_3d
 
 __all__ = [
+    "CONFIDENCE_RADIUS",
     "cost_head",
     "disparity_regression",
     "disparity_probability",
@@ -33,6 +34,8 @@ __all__ = [
     "upsampled_regression",
 ]
 
+# Confidence of a soft-argmin estimate = probability mass within this many disparity levels of it.
+CONFIDENCE_RADIUS = 2.0
 # Elements of one chunk's full-resolution probability volume [B, D, rows, W]: 8 MB fp32, which
 # stays in the last-level cache between the passes (measured: 0.18 s for ACVNet at 384x1248 on 2 cores,
 # 0.20 s at 32 MB, 0.23 s at 2 MB).
