@@ -41,8 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source.add_argument("--video-sbs", metavar="VIDEO", help="one side-by-side stereo video")
     parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
     model = parser.add_argument_group("model")
-    model.add_argument("--model", default=DEFAULT_MODEL,
-                       help=f"registered model name (default {DEFAULT_MODEL}: the bundled weights)")
+    model.add_argument("--model",
+                       help=f"registered model name (default: the --checkpoint's architecture, else "
+                            f"{DEFAULT_MODEL}: the bundled weights)")
     model.add_argument("--checkpoint", help="checkpoint file (default: the bundled weights)")
     model.add_argument("--backend", choices=BACKENDS, default="torch",
                        help="torch (default) or onnxruntime: run the --onnx graph on CPU, fp32")
@@ -102,6 +103,18 @@ def _check_backend(args: argparse.Namespace) -> None:
         raise InputError("--checkpoint is not read with --backend onnxruntime: the weights are in the --onnx graph")
     if args.onnx and args.backend != "onnxruntime":
         raise InputError("--onnx runs with --backend onnxruntime only")
+
+
+def _model_name(args: argparse.Namespace) -> str:
+    """``--model``, else the architecture detected from ``--checkpoint``, else the default model (whose
+    load then says which architecture an undetected checkpoint does not fit)."""
+    if args.model:
+        return args.model
+    if args.checkpoint and args.backend == "torch":
+        from ..checkpoint import detect_architecture
+
+        return detect_architecture(args.checkpoint) or DEFAULT_MODEL
+    return DEFAULT_MODEL
 
 
 def _resolve_pairs(args: argparse.Namespace) -> list[StereoPair] | VideoPairs:
@@ -291,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
         _refuse_existing(folder / f"{name}{suffix}" for name in _pair_names(pairs) for suffix in suffixes)
     context, device = init_inference(args.device)
     try:
-        matcher = StereoMatcher(args.model, checkpoint=args.checkpoint, device=device, max_disp=max_disp,
+        matcher = StereoMatcher(_model_name(args), checkpoint=args.checkpoint, device=device, max_disp=max_disp,
                                 precision=args.precision, backend=args.backend, onnx_path=args.onnx)
         written, failures = _predict_pairs(
             matcher, shard(pairs, context), lambda prediction, name: _write_outputs(
