@@ -8,9 +8,10 @@ STAMP := $(VENV)/.installed
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+# Every extra and the test tools, at the exact versions of constraints.txt (reproducible CI).
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --disable-pip-version-check -q -e ".[dev,web]"
+	$(PY) -m pip install --disable-pip-version-check -q -c constraints.txt -e ".[all,dev]"
 	touch $(STAMP)
 
 test: setup

@@ -18,7 +18,7 @@ import pytest
 from PIL import Image
 
 pytest.importorskip("gradio", reason="acvstereo serve needs the web extra (pip install -e '.[web]')")
-webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is in the web extra")
+webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is in the dev extra")
 
 from selenium.webdriver.chrome.service import Service  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402

@@ -24,6 +24,7 @@ from typing import Any
 
 import torch
 
+from .extras import require
 from .hugepages import THP_VARIABLE
 from .precision import cpu_supports_bf16, describe_hardware
 
@@ -137,6 +138,8 @@ def run_benchmark(
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ValueError(f"unknown backend(s) {', '.join(sorted(unknown))}; choose from {', '.join(BACKENDS)}")
+    if "onnxruntime" in backends:
+        require("export", "the onnxruntime benchmark")
     paths, fallbacks = _torch_paths(precisions if "torch" in backends else ())
     paths += [("fp32", "onnxruntime")] if "onnxruntime" in backends else []
     report: dict[str, Any] = {

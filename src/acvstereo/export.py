@@ -36,6 +36,7 @@ import torch
 from torch import nn
 
 from .errors import InputError
+from .extras import require
 
 __all__ = [
     "OPSET",
@@ -118,6 +119,7 @@ def export_onnx(
     example and the graph accepts any batch and multiple-of-``input_multiple`` size. An existing
     file is kept unless ``overwrite``; the file is written atomically.
     """
+    require("export", "ONNX export", ("onnx", "onnxscript"))
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass --overwrite (overwrite=True) to replace it")
@@ -146,6 +148,7 @@ def export_onnx(
 
 def onnx_session(path: str | os.PathLike, threads: int | None = None):
     """An onnxruntime CPU ``InferenceSession`` for ``path`` (``threads`` intra-op threads)."""
+    require("export", "running an ONNX graph", ("onnxruntime",))
     import onnxruntime as ort
 
     if not Path(path).is_file():

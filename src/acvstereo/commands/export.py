@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from ..export import MAX_MEAN_DIFF_PX, MAX_OFF_FRACTION, OFF_PX
+from ..extras import require
 from ..predict import DEFAULT_MODEL
 
 
@@ -40,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from ..export import export_onnx, onnx_parity, onnx_session, probe_torch_export
     from ..registry import create_model
 
+    require("export", "acvstereo export")
     checkpoint = resolve_checkpoint(args.model, args.checkpoint)
     model = create_model(args.model, max_disp=args.max_disp, checkpoint=checkpoint).eval()
     path = export_onnx(model, args.output, height=args.height, width=args.width, dynamic=args.dynamic,

@@ -33,12 +33,14 @@ def _config_of_checkpoint(path: str, overrides: list[str]):
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..extras import require
     from ..train.config import ConfigError, load_config, shipped_configs
     from ..train.trainer import run_training
 
     if args.list_configs:
         print("\n".join(shipped_configs()))
         return 0
+    require("train", "acvstereo train")
     if args.config:
         config = load_config(args.config, args.overrides)
     elif args.resume and args.resume != "auto":

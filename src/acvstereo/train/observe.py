@@ -13,6 +13,8 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
+from ..extras import require
+
 __all__ = ["RunLog", "format_epoch_summary", "disparity_panels"]
 
 
@@ -63,6 +65,7 @@ class RunLog:
         self.jsonl = None
         if not enabled:
             return
+        require("train", "TensorBoard logging")
         from torch.utils.tensorboard import SummaryWriter
 
         self.writer = SummaryWriter(log_dir=str(out_dir / "tensorboard"), purge_step=purge_step)
