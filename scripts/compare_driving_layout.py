@@ -21,6 +21,7 @@ import json
 from pathlib import Path
 
 import yaml
+from safetensors import safe_open
 
 from acvstereo.demo import save_motorcycle_folder
 from acvstereo.train.config import TrainConfig, config_to_dict, load_config, val_label
@@ -59,9 +60,11 @@ def arm_config(arm: str, steps: int, init: Path, motorcycle: Path) -> TrainConfi
 
 def _comparable(config: dict) -> dict:
     """A config dict without what may differ between a run and an arm: output folder, stage
-    lengths, the Motorcycle folder's location."""
+    lengths, the Motorcycle folder's location and how the start weights are named (``bundled`` or
+    a copy of them: :func:`same_start` compares the weights)."""
     config = copy.deepcopy(config)
     config.pop("out_dir", None)
+    config.pop("init_checkpoint", None)
     for stage in config["stages"]:
         stage.pop("epochs", None)
     for data in config["val_data"]:
@@ -70,12 +73,22 @@ def _comparable(config: dict) -> dict:
     return config
 
 
+def same_start(run: Path, init: Path) -> bool:
+    """Whether ``run`` warm-started from weights with ``init``'s metadata (its ``init.json``, written
+    by scripts/train_bundled_weights.sh from the weights it started from)."""
+    with safe_open(str(init), "pt") as handle:
+        metadata = handle.metadata() or {}
+    return json.loads((run / "init.json").read_text())["weights"] == metadata
+
+
 def reused_validation(run: Path, config: TrainConfig, steps: int) -> dict[str, dict[str, float]]:
     """The validation records of ``run`` at ``steps``, by log name; refused unless the run's config
     is the arm's."""
     recorded = yaml.safe_load((run / "config.yaml").read_text())
     if _comparable(recorded) != _comparable(config_to_dict(config)):
         raise SystemExit(f"--reuse-with {run}: its config differs from the with-driving arm's")
+    if not same_start(run, Path(config.init_checkpoint)):
+        raise SystemExit(f"--reuse-with {run}: it started from other weights than {config.init_checkpoint}")
     records = {}
     for line in (run / "metrics.jsonl").read_text().splitlines():
         record = json.loads(line)
