@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from PIL import Image
 
 from acvstereo import create_model, metrics, save_checkpoint
 from acvstereo.cli import main
@@ -320,3 +321,105 @@ def test_cli_errors_are_one_line(tmp_path, model_and_checkpoint, capsys):
     assert existing.read_text() == "{}"
     with pytest.raises(InputError, match="unknown benchmark"):
         evaluate(None, "kitti", tmp_path)
+
+
+class _NoInference(torch.nn.Module):
+    """A model that must not run: the files are checked before any inference."""
+
+    input_multiple = 32
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+
+    def forward(self, left, right):
+        raise AssertionError("the model ran before the dataset's files were checked")
+
+
+def _kitti2015_tree(root: Path, frames: dict[str, tuple[str, ...]]) -> Path:
+    """KITTI 2015 training frames (name -> the optional folders it has: disp_noc_0, obj_map)."""
+    training = root / "training"
+    for seed, (frame, optional) in enumerate(frames.items()):
+        pair = _pair(10 + seed, (48, 96))
+        _write_kitti_frame(training, ("image_2", "image_3", "disp_occ_0", "disp_noc_0"), frame, pair, pair["disparity"])
+        if "disp_noc_0" not in optional:
+            (training / "disp_noc_0" / frame).unlink()
+        if "obj_map" in optional:
+            (training / "obj_map").mkdir(exist_ok=True)
+            obj = np.zeros((48, 96), np.uint8)
+            obj[:, 40:] = 1
+            Image.fromarray(obj).save(training / "obj_map" / frame)
+    return root
+
+
+@pytest.mark.parametrize("optional,unavailable,because", [
+    # One frame with obj_map, one without: no frame's foreground counts.
+    (("disp_noc_0", "obj_map"), ("d1_bg", "d1_fg", "d1_bg_noc", "d1_fg_noc"), ("obj_map is missing for 1 of 2",)),
+    ((), ("d1_bg", "d1_fg", "d1_bg_noc", "d1_fg_noc", "d1_all_noc"),
+     ("obj_map is missing for 2 of 2", "disp_noc ground truth is missing for 2 of 2")),
+], ids=["without-obj-map", "images-and-disp-occ-only"])
+def test_kitti2015_partial_tree_scores_what_its_files_allow(tmp_path, model_and_checkpoint, optional, unavailable,
+                                                             because):
+    model, _ = model_and_checkpoint
+    frames = {"000001_10.png": optional, "000006_10.png": ("disp_noc_0",) if optional else ()}
+    root = _kitti2015_tree(tmp_path / "kitti15", frames)
+    result = evaluate(model, "kitti2015", root, min_size=(0, 0), progress=False)
+    tallies = []
+    for frame in frames:
+        training = root / "training"
+        left, right = _read_views(training / "image_2" / frame, training / "image_3" / frame)
+        pred = _run(model, *_kitti_pad_inputs(left, right, (64, 96)))[64 - 48:, :96]
+        gt, _ = read_kitti_disparity(training / "disp_occ_0" / frame)
+        gt_noc = read_kitti_disparity(training / "disp_noc_0" / frame)[0] if "disp_noc_0" in optional else None
+        tallies.append(metrics.standard_tally(pred, gt).merge(metrics.kitti2015_tally(pred, gt, gt_noc=gt_noc)))
+    summary = result.summary()
+    _assert_summary(summary, tallies, ("d1_all",))
+    assert summary["d1_all"] == pytest.approx(summary["d1"])
+    assert all(summary[c] is None for c in unavailable) and result.not_available == list(unavailable)
+    available = [c for c in PROTOCOLS["kitti2015"].columns if c not in unavailable]
+    assert all(summary[c] is not None for c in available)
+    notes = [line for line in result.table().splitlines() if line.startswith("n/a:")]
+    assert len(notes) == 1 and all(text in notes[0] for text in because)
+    assert result.table().count("n/a") == 1 + 2 * len(unavailable)
+
+
+def test_kitti2012_without_disp_noc_scores_the_all_pixel_columns(tmp_path, model_and_checkpoint):
+    model, _ = model_and_checkpoint
+    root, frame = tmp_path / "kitti12", "000180_10.png"
+    pair = _pair(2, (64, 128))
+    training = root / "training"
+    _write_kitti_frame(training, ("colored_0", "colored_1", "disp_occ", "disp_noc"), frame, pair, pair["disparity"])
+    (training / "disp_noc" / frame).unlink()
+    result = evaluate(model, "kitti2012", root, min_size=(0, 0), progress=False)
+    left, right = _read_views(training / "colored_0" / frame, training / "colored_1" / frame)
+    pred = _run(model, _normalised(left), _normalised(right))
+    gt_all, _ = read_kitti_disparity(training / "disp_occ" / frame)
+    tally = metrics.standard_tally(pred, gt_all).merge(metrics.kitti2012_tally(pred, None, gt_all))
+    _assert_summary(result.summary(), [tally], ("bad2_all", "bad3_all", "epe_all"))
+    assert result.not_available == ["bad2_noc", "bad3_noc", "bad4_noc", "bad5_noc", "epe_noc"]
+
+
+def test_kitti2015_cli_says_once_which_columns_are_not_available(tmp_path, model_and_checkpoint, capsys):
+    _, checkpoint = model_and_checkpoint
+    root = _kitti2015_tree(tmp_path / "kitti15", {"000001_10.png": ("disp_noc_0",)})
+    summary = _evaluate_cli(tmp_path, checkpoint, "kitti2015", root)
+    printed = capsys.readouterr()
+    assert printed.out.count("obj_map is missing") == 1 and "obj_map" not in printed.err
+    assert summary["d1_fg"] is None and summary["d1_all"] is not None
+    assert summary["not_available"]["columns"] == ["d1_bg", "d1_fg", "d1_bg_noc", "d1_fg_noc"]
+
+
+def test_required_files_are_checked_before_any_inference(tmp_path, capsys, model_and_checkpoint):
+    root = tmp_path / "mb"
+    scene = root / "MiddEval3" / "trainingH" / "Piano"
+    _middlebury_style_scene(scene, scene, _pair(3, (50, 100)))
+    (scene / "mask0nocc.png").unlink()
+    with pytest.raises(InputError, match=r"mask0nocc.png is missing for 1 of 1 frames \(e.g. Piano\); the middlebury"):
+        evaluate(_NoInference(), "middlebury", root, progress=False)
+    assert main(["evaluate", "--dataset", "middlebury", "--root", str(root), "--checkpoint",
+                 str(model_and_checkpoint[1])]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    # A partial KITTI tree is scanned, not refused: the model is reached.
+    kitti = _kitti2015_tree(tmp_path / "kitti15", {"000001_10.png": ()})
+    with pytest.raises(AssertionError, match="the model ran"):
+        evaluate(_NoInference(), "kitti2015", kitti, progress=False)

@@ -85,6 +85,14 @@ def test_kitti2015_background_foreground():
     assert math.isnan(no_foreground["d1_fg"]) and no_foreground["d1_bg"] == pytest.approx(20.0)
 
 
+def test_kitti_tallies_without_the_optional_ground_truth():
+    """No object map: D1-all only; no disp_noc: the all-pixel metrics only."""
+    assert metrics.kitti2015_tally(PRED, GT).values() == pytest.approx({"d1_all": 20.0})
+    assert metrics.kitti2015_tally(PRED, GT, gt_noc=GT).values() == pytest.approx({"d1_all": 20.0, "d1_all_noc": 20.0})
+    assert metrics.kitti2012_tally(PRED, None, GT).values() == pytest.approx(
+        {"bad2_all": 40.0, "bad3_all": 40.0, "bad4_all": 0.0, "bad5_all": 0.0, "epe_all": 2.0})
+
+
 def test_eth3d_and_middlebury_on_nocc_mask():
     nocc = np.array([[1, 1, 0, 1], [1, 1, 1, 0]], bool)  # leaves 1, 10, 50: errors 0.5, 4, 0
     assert metrics.eth3d_tally(PRED, GT).values() == pytest.approx({"bad1": 60.0, "bad2": 40.0})

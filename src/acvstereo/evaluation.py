@@ -11,6 +11,12 @@ Input conventions of the released evaluation scripts (reference README):
 
 Metrics come from :mod:`acvstereo.metrics` on ``0 < gt < max_disp``; the summary holds the
 reference's per-image means (images with < 10 % valid pixels skipped) and the pixel-weighted values.
+
+The extra files a benchmark's metrics read are checked when the dataset is scanned, before any
+inference: a required one (Middlebury's ``mask0nocc.png``) missing for any frame is an error; without
+an optional one (KITTI 2015's ``obj_map``, KITTI's ``disp_noc``) for some frame, the columns that need
+it are not available for the run (reported once, ``null`` in JSON) and the others are scored, so
+partial KITTI trees can be evaluated.
 """
 from __future__ import annotations
 
@@ -20,7 +26,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -53,12 +59,11 @@ def _info_array(info: dict[str, Any], key: str) -> np.ndarray:
 
 
 def _kitti2012_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
-    noc = _info_array(info, "disparity_noc")
-    return metrics.kitti2012_tally(pred, noc, gt, max_disp)
+    return metrics.kitti2012_tally(pred, info.get("disparity_noc"), gt, max_disp)
 
 
 def _kitti2015_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
-    return metrics.kitti2015_tally(pred, gt, _info_array(info, "foreground"), max_disp, info.get("disparity_noc"))
+    return metrics.kitti2015_tally(pred, gt, info.get("foreground"), max_disp, info.get("disparity_noc"))
 
 
 def _middlebury_extra(pred: np.ndarray, gt: np.ndarray, info: dict[str, Any], max_disp: float) -> metrics.ErrorTally:
@@ -76,7 +81,9 @@ class Protocol:
     ``dataset``/``split``: the :func:`~acvstereo.data.create_dataset` name and default split;
     ``convention``: the input convention; ``min_size``: KITTI's fixed padded size; ``region``: a
     ``sample_info`` mask that restricts every metric (Middlebury: non-occluded); ``extra``: the
-    benchmark-specific tally; ``columns``: what the paper's table prints.
+    benchmark-specific tally; ``columns``: what the paper's table prints; ``required``: the
+    ``sample_info`` extras every frame with ground truth must have; ``optional``: extra -> the columns
+    that need it, scored only when every frame has it.
     """
 
     name: str
@@ -88,6 +95,8 @@ class Protocol:
     crop_size: tuple[int, int] = (512, 960)
     region: str | None = None
     extra: ExtraTally | None = None
+    required: tuple[str, ...] = ()
+    optional: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 PROTOCOLS: dict[str, Protocol] = {
@@ -96,11 +105,15 @@ PROTOCOLS: dict[str, Protocol] = {
         "kitti2012", "kitti2012", "val", PAD_TOP_RIGHT,
         ("bad2_noc", "bad2_all", "bad3_noc", "bad3_all", "bad4_noc", "bad4_all", "bad5_noc", "bad5_all",
          "epe_noc", "epe_all"),
-        min_size=(384, 1248), extra=_kitti2012_extra),
-    "kitti2015": Protocol("kitti2015", "kitti2015", "val", PAD_TOP_RIGHT,
-                          ("d1_bg", "d1_fg", "d1_all", "d1_bg_noc", "d1_fg_noc", "d1_all_noc", "epe"), min_size=(384, 1248), extra=_kitti2015_extra),
+        min_size=(384, 1248), extra=_kitti2012_extra,
+        optional={"disparity_noc": ("bad2_noc", "bad3_noc", "bad4_noc", "bad5_noc", "epe_noc")}),
+    "kitti2015": Protocol(
+        "kitti2015", "kitti2015", "val", PAD_TOP_RIGHT,
+        ("d1_bg", "d1_fg", "d1_all", "d1_bg_noc", "d1_fg_noc", "d1_all_noc", "epe"), min_size=(384, 1248),
+        extra=_kitti2015_extra, optional={"foreground": ("d1_bg", "d1_fg", "d1_bg_noc", "d1_fg_noc"),
+                                          "disparity_noc": ("d1_bg_noc", "d1_fg_noc", "d1_all_noc")}),
     "middlebury": Protocol("middlebury", "middlebury2014", "training", PAD_TOP_LEFT, ("bad2", "epe"),
-                           region="nonoccluded", extra=_middlebury_extra),
+                           region="nonoccluded", extra=_middlebury_extra, required=("nonoccluded",)),
     "eth3d": Protocol("eth3d", "eth3d", "train", PAD_TOP_LEFT, ("bad1", "bad2", "epe"), extra=_eth3d_extra),
     "folder": Protocol("folder", "folder", None, PAD_TOP_LEFT, STANDARD_COLUMNS),
 }
@@ -182,18 +195,31 @@ class EvaluationResult:
     rows: list[dict[str, Any]] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def not_available(self) -> list[str]:
+        """The columns the dataset's files do not allow (``meta["not_available"]["columns"]``; the
+        reasons are under ``"because"``)."""
+        return self.meta.get("not_available", {}).get("columns", [])
+
     def summary(self) -> dict[str, Any]:
-        """JSON-ready aggregate: per-image means (``epe`` px, rates in percent), ``n_images``,
-        ``n_skipped``, ``pixel_weighted`` and the run's ``meta`` (NaN as null)."""
-        return _json_ready({**self.accumulator.summary(), **self.meta})
+        """JSON-ready aggregate: per-image means (``epe`` px, rates in percent; null where
+        :attr:`not_available`), ``n_images``, ``n_skipped``, ``pixel_weighted`` and the run's ``meta``
+        (NaN as null)."""
+        unavailable = dict.fromkeys(self.not_available, math.nan)
+        return _json_ready({**unavailable, **self.accumulator.summary(), **self.meta})
 
     def table(self) -> str:
-        """The paper's columns for this benchmark: per-image means, then pixel-weighted values."""
-        columns = self.protocol.columns
+        """The paper's columns for this benchmark: per-image means, then pixel-weighted values; columns
+        the files do not allow read ``n/a``, with one line saying why."""
+        columns, missing = self.protocol.columns, self.not_available
         mean, pooled = self.accumulator.per_image_mean(), self.accumulator.pixel_weighted()
         lines = ["(epe px, rest %)".ljust(16) + "".join(c.rjust(10) for c in columns)]
         for label, values in (("per-image mean", mean), ("pixel-weighted", pooled)):
-            lines.append(label.ljust(16) + "".join(f"{values.get(c, math.nan):10.3f}" for c in columns))
+            cells = ("n/a".rjust(10) if c in missing else f"{values.get(c, math.nan):10.3f}" for c in columns)
+            lines.append(label.ljust(16) + "".join(cells))
+        if missing:
+            because = "; ".join(self.meta["not_available"]["because"])
+            lines.append(f"n/a: {', '.join(c for c in columns if c in missing)} not available ({because})")
         lines.append(f"{self.accumulator.n_images} images scored, {len(self.rows) - self.accumulator.n_images} "
                      f"not scored (< {self.accumulator.min_valid_fraction:.0%} valid pixels or no ground truth)")
         return "\n".join(lines)
@@ -225,6 +251,24 @@ def _build_dataset(protocol: Protocol, root: str | Path, split: str | None,
     return create_dataset(name, root, split if split is not None else protocol.split, **dataset_kwargs)
 
 
+def _check_files(protocol: Protocol, dataset: StereoDataset, indices: range) -> dict[str, str]:
+    """Refuse a dataset whose frames lack a file ``protocol`` requires; return the optional extras some
+    frame lacks, each with why its columns are not available. Nothing is read."""
+    scored = sum(dataset.samples[i].disparity is not None for i in indices)
+    for key in protocol.required:
+        if missing := dataset.frames_without(key, indices):
+            raise InputError(f"{EXTRA_FILES[key]} is missing for {len(missing)} of {scored} frames (e.g. "
+                             f"{missing[0]}); the {protocol.name} metrics need it")
+    return {key: f"{EXTRA_FILES[key]} is missing for {len(missing)} of {scored} frames, e.g. {missing[0]}"
+            for key in protocol.optional if (missing := dataset.frames_without(key, indices))}
+
+
+def _not_available(protocol: Protocol, lacking: dict[str, str]) -> dict[str, list[str]]:
+    """``meta["not_available"]``: the columns the optional extras in ``lacking`` would give, and why."""
+    columns = {column for key in lacking for column in protocol.optional[key]}
+    return {"columns": [c for c in protocol.columns if c in columns], "because": list(lacking.values())}
+
+
 def evaluate(
     model: nn.Module,
     benchmark: str,
@@ -246,7 +290,8 @@ def evaluate(
     :func:`prediction_path`; existing files are refused unless ``overwrite``); ``min_size``
     overrides the KITTI fixed padded size (e.g. ``(0, 0)`` for the next multiple only);
     ``dataset_kwargs`` go to the dataset (e.g. ``{"resolution": "Q"}`` for Middlebury's MiddEval3
-    quarter resolution; the summary records the resolution scored). With a ``context`` of several
+    quarter resolution; the summary records the resolution scored). The benchmark's extra files are
+    checked before any inference (see the module's docstring). With a ``context`` of several
     processes (``torchrun``), each scores every ``world_size``-th image and writes its predictions;
     every process returns the whole result, equal to a single process's.
     """
@@ -255,6 +300,7 @@ def evaluate(
         protocol = dataclasses.replace(protocol, min_size=tuple(min_size))
     dataset = _build_dataset(protocol, root, split, dict(dataset_kwargs or {}))
     indices = range(len(dataset) if limit is None else min(limit, len(dataset)))
+    lacking = _check_files(protocol, dataset, indices)
     names = [dataset.samples[i].name for i in indices]
     targets = [prediction_path(Path(save_dir), protocol, n) for n in names] if save_dir is not None else []
     existing = [t for t in targets if t.exists()]
@@ -268,6 +314,8 @@ def evaluate(
             "model": getattr(model, "model_name", type(model).__name__), "max_disp": max_disp}
     if isinstance(dataset, Middlebury2014):
         meta["resolution"] = dataset.resolution
+    if lacking:
+        meta["not_available"] = _not_available(protocol, lacking)
     result = EvaluationResult(protocol, metrics.MetricAccumulator(), meta=meta)
     model.eval()
 
@@ -281,7 +329,10 @@ def evaluate(
         if not valid.any():
             return position, None
         truth = np.where(valid.numpy(), gt.numpy(), 0.0)
-        return position, image_tally(pred, truth, dataset.sample_info(index), protocol, max_disp)
+        # A frame that has an extra some other frame lacks is scored without it: every image counts
+        # in the same columns.
+        info = {key: value for key, value in dataset.sample_info(index).items() if key not in lacking}
+        return position, image_tally(pred, truth, info, protocol, max_disp)
 
     mine = shard(range(len(indices)), context)
     scored = [score(position) for position in tqdm(mine, total=shard_size(len(indices), context),

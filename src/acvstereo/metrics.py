@@ -163,24 +163,30 @@ def kitti2012_tally(
     pred: Any, gt_noc: Any, gt_all: Any, max_disp: float = DEFAULT_MAX_DISP
 ) -> ErrorTally:
     """KITTI 2012 ``x-noc`` / ``x-all``: ``bad2..bad5`` and EPE, ``_noc`` (``disp_noc``) and ``_all``
-    (``disp_occ``) ground truth; the image's valid fraction is that of the ``all`` ground truth."""
+    (``disp_occ``) ground truth; the image's valid fraction is that of the ``all`` ground truth.
+    Without ``gt_noc`` (None) only the ``_all`` metrics."""
     thresholds = (2, 3, 4, 5)
-    noc = _bad_tally(pred, gt_noc, None, max_disp, thresholds, "_noc", with_epe=True)
     every = _bad_tally(pred, gt_all, None, max_disp, thresholds, "_all", with_epe=True)
-    return every.merge(noc)
+    if gt_noc is None:
+        return every
+    return every.merge(_bad_tally(pred, gt_noc, None, max_disp, thresholds, "_noc", with_epe=True))
 
 
 def kitti2015_tally(
-    pred: Any, gt: Any, obj_map: Any, max_disp: float = DEFAULT_MAX_DISP, gt_noc: Any = None
+    pred: Any, gt: Any, obj_map: Any = None, max_disp: float = DEFAULT_MAX_DISP, gt_noc: Any = None
 ) -> ErrorTally:
     """KITTI 2015 ``d1_bg`` / ``d1_fg`` / ``d1_all`` (percent) on all pixels (``disp_occ_0``);
-    ``obj_map > 0`` marks foreground. With ``gt_noc`` (``disp_noc_0``) also ``d1_*_noc``, the
-    leaderboard's non-occluded columns. The valid fraction is that of ``gt``."""
-    obj = _as_array(obj_map) > 0
+    ``obj_map > 0`` marks foreground (without it, None, only ``d1_all``). With ``gt_noc``
+    (``disp_noc_0``) also ``d1_*_noc``, the leaderboard's non-occluded columns. The valid fraction is
+    that of ``gt``."""
+    regions: list[tuple[str, Any]] = [("all", None)]
+    if obj_map is not None:
+        obj = _as_array(obj_map) > 0
+        regions += [("bg", ~obj), ("fg", obj)]
     truths = (("", gt), ("_noc", gt_noc)) if gt_noc is not None else (("", gt),)
     tally = None
     for suffix, truth in truths:
-        for region_name, region in (("all", None), ("bg", ~obj), ("fg", obj)):
+        for region_name, region in regions:
             abs_err, gt_valid, fraction = _region_errors(pred, truth, region, max_disp)
             part = _tally(abs_err, {f"d1_{region_name}{suffix}": _d1_outliers(abs_err, gt_valid)}, None, fraction)
             tally = part if tally is None else tally.merge(part)

@@ -87,6 +87,12 @@ class StereoDataset(Dataset):
         info.update({key: _EXTRA_READERS[key](path) for key, path in sample.extras.items()})
         return info
 
+    def frames_without(self, key: str, indices: Sequence[int] | None = None) -> list[str]:
+        """Names of the frames with ground truth (of ``indices``, default all) that have no ``key``
+        extra file (``foreground``, ``nonoccluded``, ``disparity_noc``); nothing is read."""
+        chosen = [self.samples[i] for i in (range(len(self.samples)) if indices is None else indices)]
+        return [s.name for s in chosen if s.disparity is not None and key not in s.extras]
+
 
 def _load_sample(sample: StereoSample) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Read one frame's files as ``(left, right, disparity, valid)`` tensors."""
