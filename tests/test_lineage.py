@@ -67,6 +67,8 @@ def test_training_data_mix_is_described_by_share_and_source():
     mix = [{"name": "folder", "root": "../shared/data/real_train", "weight": 0.65},
            {"name": "synthetic", "root": None, "weight": 0.35, "options": {"generator": "v2"}}]
     assert describe_training_data(mix) == "65 % folder ../shared/data/real_train, 35 % synthetic (generator v2)"
+    streets = [{"name": "synthetic", "weight": 1.0, "options": {"generator": "v2", "layout": "driving"}}]
+    assert describe_training_data(streets) == "100 % synthetic (generator v2, driving layout)"
     assert describe_training_data([{"name": "synthetic", "weight": None, "options": {}}]) == \
         "100 % synthetic (generator v1)"
 

@@ -101,7 +101,9 @@ def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
         share = 100 * (entry.get("weight") or 1.0) / total
         name = entry["name"]
         if name == "synthetic":
-            what = f"synthetic (generator {entry.get('options', {}).get('generator', 'v1')})"
+            options = entry.get("options", {})
+            layout = f", {options['layout']} layout" if options.get("layout", "clutter") != "clutter" else ""
+            what = f"synthetic (generator {options.get('generator', 'v1')}{layout})"
         else:
             what = f"{name} {entry['root']}" if entry.get("root") else name
         parts.append(f"{share:.0f} % {what}")
