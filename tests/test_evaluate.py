@@ -145,12 +145,18 @@ def test_kitti2015_pads_top_right_to_384x1248_and_scores_foreground(tmp_path, mo
     assert np.abs(saved - np.clip(pred, 0, None)).max() <= 1 / 512 + 1e-6
 
 
-def test_kitti2012_noc_and_all_and_test_split_submission(tmp_path, model_and_checkpoint):
-    model, _ = model_and_checkpoint
+def _kitti2012_tree(tmp_path):
+    """A one-frame KITTI 2012 training tree (colour views, disp_occ, disp_noc): root, training, frame, pair."""
     root, frame = tmp_path / "kitti12", "000180_10.png"
     pair = _pair(2, (64, 128))
     training = root / "training"
     _write_kitti_frame(training, ("colored_0", "colored_1", "disp_occ", "disp_noc"), frame, pair, pair["disparity"])
+    return root, training, frame, pair
+
+
+def test_kitti2012_noc_and_all_and_test_split_submission(tmp_path, model_and_checkpoint):
+    model, _ = model_and_checkpoint
+    root, training, frame, pair = _kitti2012_tree(tmp_path)
     # min_size (0, 0): pad to the next multiple only (64x128 already is one) to keep the test fast.
     result = evaluate(model, "kitti2012", root, min_size=(0, 0), progress=False)
     left, right = _read_views(training / "colored_0" / frame, training / "colored_1" / frame)
@@ -385,10 +391,7 @@ def test_kitti2015_partial_tree_scores_what_its_files_allow(tmp_path, model_and_
 
 def test_kitti2012_without_disp_noc_scores_the_all_pixel_columns(tmp_path, model_and_checkpoint):
     model, _ = model_and_checkpoint
-    root, frame = tmp_path / "kitti12", "000180_10.png"
-    pair = _pair(2, (64, 128))
-    training = root / "training"
-    _write_kitti_frame(training, ("colored_0", "colored_1", "disp_occ", "disp_noc"), frame, pair, pair["disparity"])
+    root, training, frame, pair = _kitti2012_tree(tmp_path)
     (training / "disp_noc" / frame).unlink()
     result = evaluate(model, "kitti2012", root, min_size=(0, 0), progress=False)
     left, right = _read_views(training / "colored_0" / frame, training / "colored_1" / frame)
