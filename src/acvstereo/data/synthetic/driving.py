@@ -230,14 +230,20 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
     return [layer for layer in layers if layer is not None]
 
 
+def _upright(lateral: float, width: float, height: float) -> list[tuple[float, float]]:
+    """The ``(lateral, height)`` corners of an upright ``width`` × ``height`` rectangle standing on the
+    ground, centred at ``lateral`` (a pole, a trunk)."""
+    return [(lateral - width / 2, 0.0), (lateral + width / 2, 0.0), (lateral + width / 2, height),
+            (lateral - width / 2, height)]
+
+
 def pole(rng: np.random.Generator, street: Street, lateral: float, depth: float) -> list[Layer]:
-    """A pole 1–8 px wide in the image, with a sign or a traffic light on top half of the time."""
+    """A pole 1–8 px wide in the image, with a sign on top half of the time."""
     width = rng.uniform(*POLE_WIDTH_PX) * depth / street.focal
     height = rng.uniform(2.5, 8.0)
     gray = muted(rng, 0.2, 0.8, 0.1)
     shaft = lambda u, v, fp: colorize(0.8 + 0.4 * octave_noise(rng, u * 20, v, fp * 20, cell=1.0, octaves=3), gray)  # noqa: E731
-    layers = [cross_polygon(street, depth, [(lateral - width / 2, 0.0), (lateral + width / 2, 0.0),
-                                            (lateral + width / 2, height), (lateral - width / 2, height)], shaft)]
+    layers = [cross_polygon(street, depth, _upright(lateral, width, height), shaft)]
     if rng.random() < 0.5:
         size = rng.uniform(0.4, 1.0)
         face, rim = muted(rng, 0.5, 1.0, 1.0), muted(rng, 0.6, 1.0, 0.1)
@@ -265,8 +271,7 @@ def tree(rng: np.random.Generator, street: Street, lateral: float, depth: float)
     trunk_width, crown = rng.uniform(0.15, 0.5), rng.uniform(1.5, 4.0)
     top = rng.uniform(3, 8)
     bark = muted(rng, 0.15, 0.4, 0.3)
-    trunk = cross_polygon(street, depth, [(lateral - trunk_width / 2, 0.0), (lateral + trunk_width / 2, 0.0),
-                                          (lateral + trunk_width / 2, top), (lateral - trunk_width / 2, top)],
+    trunk = cross_polygon(street, depth, _upright(lateral, trunk_width, top),
                           lambda u, v, fp: colorize(0.7 + 0.6 * octave_noise(rng, u * 8, v, fp * 8, 0.5), bark))
     crown_depth = depth - 0.1
     x, y = street.project(lateral, top + crown * 0.5, crown_depth)[0]
