@@ -30,7 +30,7 @@ from ..predict import DEFAULT_MODEL, Prediction, StereoMatcher
 from ..visualize import disparity_range, error_map
 
 __all__ = ["Budget", "MatcherPool", "MatchRequest", "MatchResult", "run_request", "RESULT_SUFFIXES",
-           "DOWNLOAD_SUFFIXES", "VIEW_SUFFIX"]
+           "DOWNLOAD_SUFFIXES", "VIEW_SUFFIX", "view_points"]
 
 # What a request writes (the suffixes of `acvstereo predict`'s outputs) and which of them are offered
 # as downloads: disparity as PFM and KITTI 16-bit PNG, and the point cloud.
@@ -38,6 +38,7 @@ RESULT_SUFFIXES = (".pfm", ".png", "_color.png", "_confidence.png", ".ply")
 DOWNLOAD_SUFFIXES = (".pfm", ".png", ".ply")
 # The 3D viewer's copy of the point cloud (y up, as the viewer shows it).
 VIEW_SUFFIX = "_view.ply"
+VIEW_DEPTH_PERCENTILE = 98.0
 # Beyond the matching budget times this, an image is refused before it is decoded, downscale or not.
 DECODE_FACTOR = 16
 
@@ -229,12 +230,20 @@ def _write_files(prediction: Prediction, stem: Path, camera: Camera) -> dict[str
     """``acvstereo predict``'s outputs of ``prediction`` and the viewer's point cloud, by suffix."""
     _write_outputs(prediction, stem, list(RESULT_SUFFIXES), camera)
     files = {suffix: stem.with_name(stem.name + suffix) for suffix in (*RESULT_SUFFIXES, VIEW_SUFFIX)}
-    write_ply(files[VIEW_SUFFIX], _upright(_points(prediction, camera)))
+    write_ply(files[VIEW_SUFFIX], view_points(_points(prediction, camera)))
     return files
 
 
-def _upright(points: np.ndarray) -> np.ndarray:
-    """Camera-frame points (y down, as image rows) with y up, the way a 3D viewer's camera expects them."""
+def view_points(points: np.ndarray) -> np.ndarray:
+    """The 3D viewer's copy of camera-frame points: the nearest ``VIEW_DEPTH_PERCENTILE`` % of them,
+    with y up (image rows point down), the way the viewer's camera expects them.
+
+    The viewer frames every point it is given, and a few disparities near zero (sky, a mismatch) lie
+    hundreds of times farther than the scene, which would shrink it to a speck; the PLY download keeps
+    every point.
+    """
+    if len(points):
+        points = points[points[:, 2] <= np.percentile(points[:, 2], VIEW_DEPTH_PERCENTILE)]
     upright = points.copy()
     upright[:, 1] *= -1
     return upright
