@@ -12,7 +12,8 @@ import argparse
 
 import acvstereo.precision
 from acvstereo import StereoMatcher
-from acvstereo.demo import load_motorcycle, score
+from acvstereo.demo import load_motorcycle
+from acvstereo.metrics import score
 
 
 def main() -> None:

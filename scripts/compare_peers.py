@@ -22,7 +22,8 @@ from typing import Callable
 import numpy as np
 
 from acvstereo.data import StereoFolder
-from acvstereo.demo import load_motorcycle, score, sgbm_disparity
+from acvstereo.demo import load_motorcycle, sgbm_disparity
+from acvstereo.metrics import score
 from acvstereo.precision import describe_hardware
 from acvstereo.predict import DEFAULT_MODEL, StereoMatcher
 from acvstereo.train.config import TrainConfig, load_config

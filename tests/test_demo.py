@@ -11,9 +11,10 @@ import torch
 from acvstereo import create_model
 from acvstereo.checkpoint import detect_architecture, read_state_dict
 from acvstereo.cli import main
-from acvstereo.demo import fill_from_left, load_motorcycle, run_demo, score, sgbm_disparity
+from acvstereo.demo import fill_from_left, load_motorcycle, run_demo, sgbm_disparity
 from acvstereo.errors import InputError
 from acvstereo.io import read_pfm
+from acvstereo.metrics import score
 from acvstereo.predict import bundled_checkpoint
 
 BUNDLED = "fast_acvnet"
@@ -66,21 +67,13 @@ def test_fill_from_left_takes_the_nearest_valid_value_on_the_left():
     assert fill_from_left(disparity, invalid).tolist() == [[0.0, 5.0, 5.0, 5.0, 7.0, 7.0]]
 
 
-def test_sgbm_recovers_a_constant_shift_and_score_counts_bad_pixels():
+def test_sgbm_recovers_a_constant_shift():
     rng = np.random.default_rng(0)
     right = (rng.random((64, 160, 3)) * 255).astype(np.uint8)
     left = np.roll(right, 12, axis=1)  # left(x) = right(x - 12): disparity 12
     disparity = sgbm_disparity(left, right, max_disp=32)
     core = disparity[8:-8, 40:-8]
     assert np.median(core) == pytest.approx(12, abs=0.5)
-    truth = np.full(disparity.shape, 12.0, dtype=np.float32)
-    truth[0, 0] = np.nan
-    guess = truth.copy()
-    guess[1, :10] = 20.0
-    result = score(np.nan_to_num(guess), truth, 1.5)
-    assert result.epe == pytest.approx(10 * 8 / (truth.size - 1))
-    assert result.bad2 == pytest.approx(100 * 10 / (truth.size - 1))
-    assert result.seconds == 1.5
 
 
 def test_motorcycle_folder_reads_back_as_the_demo_pair(tmp_path):

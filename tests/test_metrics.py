@@ -54,6 +54,15 @@ def test_no_valid_pixel_gives_nan_and_shape_mismatch_is_refused():
         metrics.valid_mask(GT, mask=np.ones((2, 3), bool))
 
 
+def test_score_counts_every_finite_positive_ground_truth_without_a_disparity_limit():
+    truth = GT.copy()
+    truth[0, 3] = np.nan  # unknown, like 0 and inf
+    # Counted: 1, 10, 100, 50, 200 (beyond DEFAULT_MAX_DISP) and 20, errors 0.5, 4, 4, 0, 200, 1.5.
+    result = metrics.score(PRED, truth, 1.5)
+    assert result == metrics.DemoScores(epe=pytest.approx(210 / 6), bad2=pytest.approx(50.0), seconds=1.5)
+    assert math.isnan(metrics.score(PRED, np.full_like(GT, np.nan), 0.0).epe)
+
+
 def test_standard_tally_values():
     tally = metrics.standard_tally(PRED, GT)
     assert tally.values() == pytest.approx(

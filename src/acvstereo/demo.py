@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import cv2
@@ -23,8 +23,8 @@ from .io import to_float_rgb, write_pfm, write_png_rgb
 from .predict import DEFAULT_MODEL, StereoMatcher, normalized_input
 from .visualize import colorize, colorize_confidence, error_map, side_by_side
 
-__all__ = ["DemoScores", "MOTORCYCLE_CALIB", "load_motorcycle", "motorcycle_inputs", "save_motorcycle_folder",
-           "sgbm_disparity", "fill_from_left", "score", "run_demo"]
+__all__ = ["MOTORCYCLE_CALIB", "load_motorcycle", "motorcycle_inputs", "save_motorcycle_folder", "sgbm_disparity",
+           "fill_from_left", "run_demo", "format_table", "json_report"]
 
 # The down-sampled pair's camera as scikit-image documents it, in Middlebury's calib.txt format.
 MOTORCYCLE_CALIB = (
@@ -35,15 +35,6 @@ MOTORCYCLE_CALIB = (
 
 OUTPUT_FILES = ("disparity.pfm", "disparity.png", "confidence.png", "error.png", "sgbm.png", "figure.png")
 _MARKER = ".acvstereo-demo"
-
-
-@dataclass
-class DemoScores:
-    """EPE (px) and bad-2 (% of pixels with error > 2 px) of one method, and its run time."""
-
-    epe: float
-    bad2: float
-    seconds: float
 
 
 def load_motorcycle(scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -105,17 +96,6 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disp: int = 64, bloc
     return fill_from_left(disparity, raw < 0)
 
 
-def score(disparity: np.ndarray, ground_truth: np.ndarray, seconds: float) -> DemoScores:
-    """EPE and bad-2 over all pixels with finite, positive ground truth."""
-    valid = np.isfinite(ground_truth) & (ground_truth > 0)
-    gt = np.nan_to_num(ground_truth)
-    return DemoScores(
-        epe=metrics.epe(disparity, gt, mask=valid, max_disp=np.inf),
-        bad2=metrics.bad_x(disparity, gt, 2.0, mask=valid, max_disp=np.inf),
-        seconds=seconds,
-    )
-
-
 def _prepare_output(out_dir: Path, overwrite: bool) -> None:
     """Refuse to replace files in a folder the demo did not make, unless ``overwrite``."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -140,10 +120,10 @@ def run_demo(
     matcher = StereoMatcher(model, checkpoint=checkpoint, precision=precision)
     start = time.perf_counter()
     prediction = matcher.predict(left, right)
-    ours = score(prediction.disparity, ground_truth, time.perf_counter() - start)
+    ours = metrics.score(prediction.disparity, ground_truth, time.perf_counter() - start)
     start = time.perf_counter()
     sgbm = sgbm_disparity(left, right, max_disp=64 * scale)
-    classic = score(sgbm, ground_truth, time.perf_counter() - start)
+    classic = metrics.score(sgbm, ground_truth, time.perf_counter() - start)
     _write_outputs(out_dir, left, prediction.disparity, prediction.confidence, sgbm, ground_truth)
     return {"ours": asdict(ours), "sgbm": asdict(classic)}
 

@@ -23,6 +23,8 @@ __all__ = [
     "epe",
     "d1",
     "bad_x",
+    "DemoScores",
+    "score",
     "ErrorTally",
     "standard_tally",
     "kitti2012_tally",
@@ -97,6 +99,28 @@ def bad_x(
     """Bad-x in percent: pixels whose absolute error exceeds ``threshold`` pixels (``thresN``)."""
     abs_err, _, _ = _region_errors(pred, gt, mask, max_disp)
     return _percent((abs_err > threshold).sum(), abs_err.size)
+
+
+@dataclass
+class DemoScores:
+    """EPE (px) and bad-2 (% of pixels with error > 2 px) of one method, and its run time (s): what
+    ``acvstereo demo`` and ``acvstereo serve`` report against a ground truth."""
+
+    epe: float
+    bad2: float
+    seconds: float
+
+
+def score(disparity: np.ndarray, ground_truth: np.ndarray, seconds: float) -> DemoScores:
+    """EPE and bad-2 of ``disparity`` over all pixels with finite, positive ``ground_truth`` (NaN where
+    unknown; no ``max_disp`` limit), with the run time ``seconds`` it took."""
+    valid = np.isfinite(ground_truth) & (ground_truth > 0)
+    gt = np.nan_to_num(ground_truth)
+    return DemoScores(
+        epe=epe(disparity, gt, mask=valid, max_disp=np.inf),
+        bad2=bad_x(disparity, gt, 2.0, mask=valid, max_disp=np.inf),
+        seconds=seconds,
+    )
 
 
 @dataclass

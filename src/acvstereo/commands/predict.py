@@ -12,6 +12,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..errors import AcvStereoError, InputError
+from ..outputs import positive_number, read_calib, resolve_camera, write_outputs
 from ..predict import BACKENDS, DEFAULT_MODEL
 from ..pairs import StereoPair, VideoPairs, pairs_from_globs, pairs_from_list, pairs_from_paths, pairs_from_side_by_side
 
@@ -73,18 +74,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _number(text: str | None, option: str, kind: Callable = float) -> float | None:
-    if text is None:
-        return None
-    try:
-        value = kind(text)
-    except ValueError:
-        raise InputError(f"{option} must be a {'whole ' if kind is int else ''}number, got {text!r}") from None
-    if not np.isfinite(value) or value <= 0:
-        raise InputError(f"{option} must be positive, got {text!r}")
-    return value
-
-
 def _scale(text: str) -> float | str:
     """``--scale``: a positive number, or ``auto``."""
     if text == "auto":
@@ -93,7 +82,7 @@ def _scale(text: str) -> float | str:
         float(text)
     except ValueError:
         raise InputError(f"--scale must be a number or 'auto', got {text!r}") from None
-    return _number(text, "--scale")
+    return positive_number(text, "--scale")
 
 
 def _check_backend(args: argparse.Namespace) -> None:
@@ -140,38 +129,6 @@ def _resolve_pairs(args: argparse.Namespace) -> list[StereoPair] | VideoPairs:
     return VideoPairs(args.video or [args.video_sbs])
 
 
-@dataclass(frozen=True)
-class Camera:
-    """What depth and point clouds need: focal (px), baseline (depth unit), principal point, doffs."""
-
-    focal: float
-    baseline: float
-    cx: float | None = None
-    cy: float | None = None
-    doffs: float = 0.0
-
-
-def _read_calib(path: str) -> dict:
-    from ..io import read_kitti_calib, read_middlebury_calib
-
-    if not Path(path).is_file():
-        raise InputError(f"calibration file not found: {path}")
-    text = Path(path).read_text(errors="replace")
-    return read_middlebury_calib(path) if "cam0" in text else read_kitti_calib(path)
-
-
-def _resolve_camera(args: argparse.Namespace) -> Camera | None:
-    if not (args.depth or args.ply):
-        return None
-    calib = _read_calib(args.calib) if args.calib else {}
-    focal = _number(args.focal, "--focal") or calib.get("focal")
-    baseline = _number(args.baseline, "--baseline") or calib.get("baseline")
-    if focal is None or baseline is None:
-        missing = " and ".join(f"--{name}" for name, value in (("focal", focal), ("baseline", baseline)) if value is None)
-        raise InputError(f"--depth/--ply need the camera: give {missing}, or --calib FILE")
-    return Camera(float(focal), float(baseline), calib.get("cx"), calib.get("cy"), float(calib.get("doffs", 0.0)))
-
-
 def _output_suffixes(args: argparse.Namespace) -> list[str]:
     chosen = [flag for flag in DISPARITY_OUTPUTS if getattr(args, flag)]
     if not (chosen or args.depth or args.ply):
@@ -204,36 +161,6 @@ def _refuse_existing(paths: Iterable[Path]) -> None:
 
 def _pair_names(pairs: list[StereoPair] | VideoPairs) -> list[str]:
     return pairs.names() if isinstance(pairs, VideoPairs) else [pair.name for pair in pairs]
-
-
-def _write_outputs(prediction, stem: Path, suffixes: list[str], camera: Camera | None) -> None:
-    from ..geometry import write_ply
-    from ..io import write_disparity, write_pfm, write_png_rgb
-    from ..visualize import colorize
-
-    writers = {
-        ".pfm": lambda path: write_disparity(path, prediction.disparity),
-        ".png": lambda path: write_disparity(path, prediction.disparity),
-        ".npy": lambda path: write_disparity(path, prediction.disparity),
-        "_color.png": lambda path: write_png_rgb(path, colorize(prediction.disparity)),
-        "_confidence.png": lambda path: write_png_rgb(path, np.clip(prediction.confidence, 0.0, 1.0)),
-    }
-    if camera is not None:
-        depth = prediction.depth(camera.focal, camera.baseline, camera.doffs)
-        writers["_depth.pfm"] = lambda path: write_pfm(path, depth)
-        writers["_depth.npy"] = lambda path: np.save(path, depth, allow_pickle=False)
-        writers[".ply"] = lambda path: write_ply(path, _points(prediction, camera), overwrite=True)
-    for suffix in suffixes:
-        writers[suffix](stem.with_name(stem.name + suffix))
-
-
-def _points(prediction, camera: Camera) -> np.ndarray:
-    from ..geometry import intrinsics_matrix
-
-    K = prediction.default_intrinsics(camera.focal)
-    if camera.cx is not None and camera.cy is not None:
-        K = intrinsics_matrix(camera.focal, camera.cx, camera.cy)
-    return prediction.point_cloud(K, camera.baseline, colors=True, doffs=camera.doffs)
 
 
 @dataclass(frozen=True)
@@ -294,10 +221,10 @@ def run(args: argparse.Namespace) -> int:
 
     _check_backend(args)
     scale = _scale(args.scale)
-    max_disp = int(_number(args.max_disp, "--max-disp", int))
+    max_disp = int(positive_number(args.max_disp, "--max-disp", int))
     pairs = _resolve_pairs(args)
-    camera = _resolve_camera(args)
-    calib = _read_calib(args.calib) if args.calib and scale == "auto" else None
+    camera = resolve_camera(args.calib, args.focal, args.baseline) if args.depth or args.ply else None
+    calib = read_calib(args.calib) if args.calib and scale == "auto" else None
     suffixes = _output_suffixes(args)
     folder = _prepare_output_dir(args.output)
     if not args.overwrite:
@@ -307,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
         matcher = StereoMatcher(_model_name(args), checkpoint=args.checkpoint, device=device, max_disp=max_disp,
                                 precision=args.precision, backend=args.backend, onnx_path=args.onnx)
         written, failures = _predict_pairs(
-            matcher, shard(pairs, context), lambda prediction, name: _write_outputs(
+            matcher, shard(pairs, context), lambda prediction, name: write_outputs(
                 prediction, folder / name, suffixes, camera),
             scale=scale, calib=calib, total=shard_size(len(pairs), context), progress=context.is_main)
         every_written = gather_objects(written, context)

@@ -2,12 +2,11 @@
 
 A request reads its files with ``acvstereo.io`` (grayscale, 16-bit and RGBA images are taken as the CLI
 takes them), matches with a cached :class:`~acvstereo.predict.StereoMatcher` and writes its outputs with
-the writers of ``acvstereo predict`` into a folder of its own, so that concurrent requests never share
-a file.
+``acvstereo.outputs``, as ``acvstereo predict`` does, into a folder of its own, so that concurrent
+requests never share a file.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import re
 import threading
@@ -20,11 +19,11 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from ..checkpoint import CheckpointError
-from ..commands.predict import Camera, _points, _resolve_camera, _write_outputs
-from ..demo import DemoScores, score
 from ..errors import InputError
 from ..geometry import write_ply
 from ..io import read_disparity, read_image, write_png_rgb
+from ..metrics import DemoScores, score
+from ..outputs import Camera, prediction_points, resolve_camera, write_outputs
 from ..pairs import split_side_by_side
 from ..predict import DEFAULT_MODEL, Prediction, StereoMatcher
 from ..visualize import disparity_range, error_map
@@ -185,17 +184,15 @@ def read_pair(request: MatchRequest, budget: Budget) -> tuple[np.ndarray, np.nda
     return _read_upload(request.left, "left", budget), _read_upload(request.right, "right", budget)
 
 
-def resolve_camera(request: MatchRequest, shape: tuple[int, int]) -> tuple[Camera, str]:
+def request_camera(request: MatchRequest, shape: tuple[int, int]) -> tuple[Camera, str]:
     """The point cloud's camera, and a line on where it came from.
 
     Without any camera input the cloud still shows the scene's shape: focal = image width, baseline 1.
     """
     if request.calib is None and request.focal is None and request.baseline is None:
         return Camera(float(shape[1]), 1.0), "no camera given: focal = image width, baseline = 1 (shape only, no unit)"
-    args = argparse.Namespace(depth=False, ply=True, calib=request.calib, focal=request.focal,
-                              baseline=request.baseline)
     try:
-        camera = _resolve_camera(args)
+        camera = resolve_camera(request.calib, request.focal, request.baseline)
     except InputError as exc:
         raise _friendly(exc, request.calib) from None
     return camera, f"camera: focal {camera.focal:g} px, baseline {camera.baseline:g}, doffs {camera.doffs:g}"
@@ -228,9 +225,9 @@ def _matcher(pool: MatcherPool, request: MatchRequest) -> StereoMatcher:
 
 def _write_files(prediction: Prediction, stem: Path, camera: Camera) -> dict[str, Path]:
     """``acvstereo predict``'s outputs of ``prediction`` and the viewer's point cloud, by suffix."""
-    _write_outputs(prediction, stem, list(RESULT_SUFFIXES), camera)
-    files = {suffix: stem.with_name(stem.name + suffix) for suffix in (*RESULT_SUFFIXES, VIEW_SUFFIX)}
-    write_ply(files[VIEW_SUFFIX], view_points(_points(prediction, camera)))
+    files = write_outputs(prediction, stem, RESULT_SUFFIXES, camera)
+    files[VIEW_SUFFIX] = stem.with_name(stem.name + VIEW_SUFFIX)
+    write_ply(files[VIEW_SUFFIX], view_points(prediction_points(prediction, camera)))
     return files
 
 
@@ -255,7 +252,7 @@ def run_request(request: MatchRequest, pool: MatcherPool, budget: Budget, folder
     left, right = read_pair(request, budget)
     shape = left.shape[:2]
     scale = budget.scale_for(*shape, request.downscale)
-    camera, camera_note = resolve_camera(request, shape)
+    camera, camera_note = request_camera(request, shape)
     truth = read_ground_truth(request.ground_truth, shape) if request.ground_truth else None
     matcher = _matcher(pool, request)
     start = time.perf_counter()
