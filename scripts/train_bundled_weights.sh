@@ -9,6 +9,9 @@
 #   scripts/train_bundled_weights.sh --set device=cuda --set batch_size=16 --set 'train_data.0.crop=[256,512]'
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# Sleeping, not spinning, OpenMP threads: with any other busy process on a 2-core machine spinning
+# threads made steps up to 10x slower (2026-12-18).
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
 make setup
 run=runs/bundled_fast_acvnet
 .venv/bin/python -c "from acvstereo.demo import save_motorcycle_folder; save_motorcycle_folder('runs/monitor/motorcycle')"

@@ -105,5 +105,24 @@ def test_benchmark_train_times_full_steps_and_names_the_precision(tmp_path, caps
     expected = "bf16" if precision == "auto" and native else "fp32"
     assert report["precision"] == expected and report["channels_last"] is True  # every CPU precision
     assert report["hardware"] == precision_module.describe_hardware("cpu")
-    assert "training step" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "training step" in printed and "forward backward" in printed
+    split = report["split"]
+    assert split["backward_ms"]["features"] > 0 and split["forward_ms"]["features"] > 0
+    assert "data_wait_fraction" not in report
     assert main([*argv[:-2], "--repeats", "2", "--json", str(tmp_path / "x.json")]) == 2
+
+
+def test_benchmark_train_on_a_configs_data_reports_the_wait_for_data(tmp_path, capsys):
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("model: fast_acvnet\nnum_workers: 1\nseed: 3\nstages: [{name: full}]\n"
+                      "train_data: {name: synthetic, crop: [64, 128], options: {n: 16, size: [64, 160], max_disp: 32}}\n")
+    target = tmp_path / "train.json"
+    assert main(["benchmark", "--train", "--model", "fast_acvnet", "--batch", "1", "--size", "64x128",
+                 "--threads", "1", "--repeats", "4", "--data", str(recipe), "--json", str(target)]) == 0
+    report = json.loads(target.read_text())
+    assert report["data"] == str(recipe) and report["num_workers"] == 1
+    assert len(report["loaded_times_s"]) == 4
+    assert report["loaded_step_s"] == pytest.approx(statistics.median(report["loaded_times_s"]))
+    assert 0.0 <= report["data_wait_fraction"] < 1.0
+    assert f"on the data of {recipe} (1 loader worker(s))" in capsys.readouterr().out

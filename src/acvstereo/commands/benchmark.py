@@ -15,6 +15,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--train", action="store_true", help="time training steps instead of inference")
     parser.add_argument("--batch", type=int, default=2, help="--train: batch size (default 2)")
+    parser.add_argument("--data", metavar="CONFIG",
+                        help="--train: also train on this training config's data mix through its loader "
+                             "(e.g. bundled_fast_acvnet) and report the share of the step spent waiting for data")
     parser.add_argument("--model", required=True, help="registered model name(s), comma-separated")
     parser.add_argument("--size", default="384x1248", help="input HxW (default 384x1248)")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
@@ -80,10 +83,25 @@ def _run_train(args: argparse.Namespace, models: list[str]) -> int:
     if target.exists() and not args.overwrite:
         raise FileExistsError(f"{target} exists; pass --overwrite to replace it")
     report = benchmark_train_step(models[0], args.batch, height, width, args.threads,
-                                  precision=args.precision or "auto", repeats=args.repeats)
+                                  precision=args.precision or "auto", repeats=args.repeats, data=args.data)
     write_json(report, target, overwrite=args.overwrite)
     print(f"{report['model']} training step, batch {report['batch']}, {height}x{width}, {report['threads']} "
           f"threads, {report['precision_note']}: median {report['train_step_s']:.3f} s "
           f"({report['steps_per_s']:.3f} steps/s) over {len(report['times_s'])} steps on {report['hardware']}")
+    print(format_split(report["split"]))
+    if args.data:
+        print(f"on the data of {args.data} ({report['num_workers']} loader worker(s)): median "
+              f"{report['loaded_step_s']:.3f} s a step, {100 * report['data_wait_fraction']:.1f} % of it "
+              f"waiting for data")
     print(f"wrote {target}")
     return 0
+
+
+def format_split(split: dict) -> str:
+    """The per-stage split of a training step as a small table (milliseconds)."""
+    stages = [name for name in split["backward_ms"] if split["forward_ms"].get(name, 0) or split["backward_ms"][name]]
+    rows = [f"{'ms':<12} {'forward':>8} {'backward':>8}"]
+    rows += [f"{name:<12} {split['forward_ms'].get(name, 0.0):8.0f} {split['backward_ms'][name]:8.0f}" for name in stages]
+    rows.append(f"{'optimizer':<12} {split['optimizer_ms']:8.0f}   (rest: loss, clipping, unmarked parts "
+                f"{split['rest_ms']:.0f})")
+    return "\n".join(rows)

@@ -12,10 +12,11 @@ from typing import Callable, TypeVar
 
 import torch
 
-__all__ = ["STAGES", "OTHER", "stage", "in_stage", "StageClock"]
+__all__ = ["STAGES", "OTHER", "RANGE_PREFIX", "stage", "in_stage", "StageClock"]
 
 STAGES = ("features", "volumes", "attention", "aggregation", "regression", "upsampling")
 OTHER = "other"
+RANGE_PREFIX = "acvstereo.stage::"
 
 _clock: StageClock | None = None
 F = TypeVar("F", bound=Callable)
@@ -55,10 +56,14 @@ class StageClock:
     (``clock.ms``: every stage of :data:`STAGES` and ``other``). CUDA is synchronised at each stage
     change, so a stage's kernels count in that stage."""
 
-    def __init__(self, device: torch.device | str = "cpu") -> None:
+    def __init__(self, device: torch.device | str = "cpu", *, profiler_ranges: bool = False) -> None:
+        """``profiler_ranges``: also mark each open stage as a ``torch.profiler`` range named
+        ``RANGE_PREFIX + stage``, so that a profile can tell which stage ran each operation."""
         self.device = torch.device(device)
         self.ms = dict.fromkeys((*STAGES, OTHER), 0.0)
+        self.profiler_ranges = profiler_ranges
         self._open: list[str] = []
+        self._ranges: list[torch.profiler.record_function] = []
         self._since = 0.0
 
     def __enter__(self) -> StageClock:
@@ -79,10 +84,14 @@ class StageClock:
             raise ValueError(f"unknown stage {name!r}; stages: {', '.join(STAGES)}")
         self._charge()
         self._open.append(name)
+        if self.profiler_ranges:
+            self._ranges.append(torch.profiler.record_function(RANGE_PREFIX + name).__enter__())
 
     def close(self) -> None:
         self._charge()
         self._open.pop()
+        if self.profiler_ranges:
+            self._ranges.pop().__exit__(None, None, None)
 
     def _now(self) -> float:
         if self.device.type == "cuda":

@@ -8,14 +8,16 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Iterator, Mapping, TypeVar
 
 import numpy as np
 import torch
 
 from ..extras import require
 
-__all__ = ["RunLog", "format_epoch_summary", "disparity_panels"]
+__all__ = ["RunLog", "DataWait", "format_epoch_summary", "disparity_panels"]
+
+T = TypeVar("T")
 
 
 def disparity_panels(prediction: torch.Tensor, gt: torch.Tensor) -> dict[str, np.ndarray]:
@@ -36,6 +38,34 @@ def _fmt(value: float, spec: str) -> str:
     return "n/a" if value is None or math.isnan(value) else format(value, spec)
 
 
+class DataWait:
+    """How much of a loop's wall time goes to waiting for its next batch: iterate through
+    :meth:`timed`, then read :meth:`fraction` (from the first request to now)."""
+
+    def __init__(self) -> None:
+        self.waited_s = 0.0
+        self._started: float | None = None
+
+    def timed(self, batches: Iterable[T]) -> Iterator[T]:
+        """``batches``, with the time each ``next`` takes added to :attr:`waited_s`."""
+        self._started = time.perf_counter()
+        iterator = iter(batches)
+        while True:
+            asked = time.perf_counter()
+            try:
+                batch = next(iterator)
+            except StopIteration:
+                return
+            finally:
+                self.waited_s += time.perf_counter() - asked
+            yield batch
+
+    def fraction(self) -> float:
+        """Waited seconds over the seconds since iteration began (0 before it began)."""
+        elapsed = 0.0 if self._started is None else time.perf_counter() - self._started
+        return self.waited_s / elapsed if elapsed > 0 else 0.0
+
+
 def format_epoch_summary(
     stage: str, epoch: int, epochs: int, step: int, train: Mapping[str, float],
     val: Mapping[str, float] | None, lr: float, seconds: float,
@@ -45,6 +75,8 @@ def format_epoch_summary(
     further validation sets (``others``: label -> metrics) add their EPE and bad-2."""
     line = (f"[{stage}] epoch {epoch}/{epochs} step {step} loss {_fmt(train.get('loss'), '.4f')} "
             f"EPE {_fmt(train.get('epe'), '.3f')} lr {lr:.2e}")
+    if "data_wait" in train:
+        line += f" data wait {100 * train['data_wait']:.1f}%"
     if val:
         line += f" | val EPE {_fmt(val.get('epe'), '.3f')} D1 {_fmt(val.get('d1'), '.2f')}%"
     for label, metrics in (others or {}).items():

@@ -2,10 +2,17 @@
 
 The step is the trainer's own (:meth:`Trainer.time_steps`): forward in the run's precision and layout,
 the multi-output loss, backward, gradient clipping and the Adam step, on one batch already in memory,
-so data loading is not counted. Timings are medians after a warm-up, measured in this process.
+so data loading is not counted. Timings are medians after a warm-up, measured in this process. One
+more step runs under the profiler for the split of the step into the forward and the backward of
+each model stage, the optimiser and the rest (:func:`~acvstereo.train.step_split.split_step`).
+
+With ``data`` (a training config, e.g. the bundled recipe ``bundled_fast_acvnet``) the same model
+also trains on that config's data mix through its loader (its crops and workers, this batch size):
+the report adds that step's median and the fraction of its wall time spent waiting for data.
 """
 from __future__ import annotations
 
+import dataclasses
 import statistics
 from pathlib import Path
 from typing import Any
@@ -16,7 +23,8 @@ from torch.utils.data import Dataset
 from ..distributed import DistributedContext
 from ..precision import describe_hardware
 from .checks import validate_config
-from .config import config_from_dict
+from .config import TrainConfig, config_from_dict, load_config
+from .step_split import split_step
 from .trainer import Trainer
 
 __all__ = ["TRAIN_PRECISIONS", "benchmark_train_step"]
@@ -43,10 +51,11 @@ class _RandomPairs(Dataset):
 
 def benchmark_train_step(model: str, batch: int, height: int, width: int, threads: int, *,
                          precision: str = "auto", repeats: int = 4, warmup: int = 1,
-                         max_disp: int = 192, device: str = "cpu") -> dict[str, Any]:
+                         max_disp: int = 192, device: str = "cpu", data: str | None = None) -> dict[str, Any]:
     """Time ``repeats`` training steps of ``model`` (complete stage, its default loss weights) at
     ``batch × 3 × height × width`` with ``threads`` CPU threads; returns the report, whose
-    ``train_step_s`` is the median and ``precision`` the precision actually run."""
+    ``train_step_s`` is the median, ``precision`` the precision actually run and ``split`` the
+    per-stage split; with ``data`` also ``loaded_step_s`` and ``data_wait_fraction``."""
     if precision not in TRAIN_PRECISIONS:
         raise ValueError(f"training precision must be one of {', '.join(TRAIN_PRECISIONS)}, got {precision!r}")
     if min(batch, threads, repeats) < 1 or warmup < 0:
@@ -62,14 +71,36 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
         context = DistributedContext(device=torch.device(device))
         trainer = Trainer(config, Path("."), context, train_set=_RandomPairs(batch, height, width, max_disp))
         times = trainer.time_steps(repeats, warmup)
+        median = statistics.median(times)
+        split = _split(trainer, median, device)
+        loaded = _loaded_steps(config, data, context, repeats, warmup) if data else {}
     finally:
         torch.set_num_threads(previous_threads)
-    median = statistics.median(times)
     return {
         "model": model, "batch": batch, "size": [height, width], "threads": threads, "device": device,
         "hardware": describe_hardware(device),
         "precision_asked": precision, "precision": "fp32" if trainer.amp == "none" else trainer.amp,
         "channels_last": trainer.channels_last, "precision_note": trainer.precision_note,
         "train_step_s": median, "times_s": times, "warmup": warmup,
-        "steps_per_s": 1 / median, "samples_per_s": batch / median,
+        "steps_per_s": 1 / median, "samples_per_s": batch / median, "split": split, **loaded,
     }
+
+
+def _split(trainer: Trainer, step_s: float, device: str) -> dict[str, Any]:
+    """The per-stage split of one more (profiled) step, after one warm-up step of a fresh model."""
+    step = trainer._first_stage_step()
+    batch = next(iter(trainer.loader))
+    step(*batch)
+    return split_step(lambda: step(*batch), step_s, device)
+
+
+def _loaded_steps(config: TrainConfig, data: str, context: DistributedContext, repeats: int,
+                  warmup: int) -> dict[str, Any]:
+    """Steps of the same model on the data mix of the training config ``data`` through its loader."""
+    recipe = load_config(data)
+    loaded = validate_config(dataclasses.replace(
+        config, train_data=recipe.train_data, num_workers=recipe.num_workers, seed=recipe.seed),
+        check_paths=True)
+    times, wait = Trainer(loaded, Path("."), context).time_loaded_steps(repeats, warmup)
+    return {"data": data, "num_workers": recipe.num_workers, "loaded_step_s": statistics.median(times),
+            "loaded_times_s": times, "data_wait_fraction": wait}

@@ -12,11 +12,14 @@ a resumed run continues the uninterrupted run's curve exactly.
 from __future__ import annotations
 
 import contextlib
+import functools
+import itertools
 import math
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import torch
 import yaml
@@ -49,7 +52,7 @@ from ..distributed import (
 )
 from .distributed import ResumableDistributedSampler, unwrap_model, wrap_model
 from .losses import default_loss_weights, multi_output_loss
-from .observe import RunLog, format_epoch_summary
+from .observe import DataWait, RunLog, format_epoch_summary
 from .rng import capture_rng, restore_rng, seed_everything
 from .schedule import lr_at_epoch, lr_at_step
 from .validation import validation_metrics
@@ -149,7 +152,8 @@ class Trainer:
             seed=config.seed)
         self.loader = DataLoader(self.train_set, batch_size=self.rank_batch, sampler=self.sampler,
                                  num_workers=config.num_workers, drop_last=True,
-                                 pin_memory=self.device.type == "cuda")
+                                 pin_memory=self.device.type == "cuda",
+                                 worker_init_fn=_yield_to_the_step if self.device.type == "cpu" else None)
         self.select = config.select or SelectConfig()
         self.select_labels = selected_val_labels(config)
         missing = sorted(set(self.select_labels) - {label for label, _ in self.val_sets})
@@ -265,6 +269,7 @@ class Trainer:
         for epoch in range(self.progress.epoch, stage.epochs):
             started = time.time()
             train_stats = self._train_epoch(stage_index, epoch, train_model, optimizer, scaler, weights)
+            self.log.scalars("train_epoch", {"data_wait": train_stats["data_wait"]}, self.progress.global_step)
             self.progress.epoch, self.progress.batch = epoch + 1, 0
             every_val = self._maybe_validate(self._validated_model(train_model), epoch, stage.epochs)
             self.last_validation = every_val or self.last_validation
@@ -285,17 +290,46 @@ class Trainer:
 
     def _optimizer(self, train_model: nn.Module, stage: StageConfig) -> tuple[torch.optim.Optimizer,
                                                                           torch.amp.GradScaler]:
-        optimizer = torch.optim.Adam(train_model.parameters(), lr=stage.lr, betas=(0.9, 0.999))
+        # One fused kernel for all parameters instead of a loop of small ops per parameter
+        # (Fast-ACVNet on a 2-core Sapphire Rapids: 19 -> 4.5 ms a step); the same update to rounding.
+        optimizer = torch.optim.Adam(train_model.parameters(), lr=stage.lr, betas=(0.9, 0.999),
+                                     fused=self.device.type in ("cpu", "cuda"))
         return optimizer, torch.amp.GradScaler(self.device.type, enabled=self.amp == "fp16")
 
     def _loss_weights(self, stage: StageConfig, model: nn.Module) -> list[float]:
         return stage.loss_weights or list(default_loss_weights(self.config.model, model, stage.attention_only,
                                                                stage.freeze_attention))
 
+    def time_loaded_steps(self, repeats: int, warmup: int = 1) -> tuple[list[float], float]:
+        """Seconds of each of ``repeats`` training steps of the first stage on batches from the
+        training loader (as :meth:`_train_epoch` runs them), after ``warmup`` untimed steps, and the
+        fraction of the timed wall time spent waiting for the loader."""
+        step = self._first_stage_step()
+        batches, times = self._batches(), []
+        for _ in range(warmup):
+            step(*next(batches))
+        wait = DataWait()
+        for left, right, gt in itertools.islice(wait.timed(batches), repeats):
+            started = time.perf_counter()
+            step(left, right, gt)
+            times.append(time.perf_counter() - started)
+        return times, wait.fraction()
+
     def time_steps(self, repeats: int, warmup: int = 1) -> list[float]:
         """Seconds of each of ``repeats`` full training steps of the first stage (forward, loss,
         backward, clipping, optimiser step) on the first batch, held in memory, after ``warmup``
         untimed steps: what ``acvstereo benchmark --train`` reports."""
+        step = self._first_stage_step()
+        left, right, gt = next(iter(self.loader))
+        times = []
+        for _ in range(warmup + repeats):
+            started = time.perf_counter()
+            step(left, right, gt)
+            times.append(time.perf_counter() - started)
+        return times[warmup:]
+
+    def _first_stage_step(self) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], Any]:
+        """One training step of the first stage's model and optimiser (from epoch 0), for timing."""
         stage = self.config.stages[0]
         model, _ = self._build_model(0)
         train_model = wrap_model(model, self.context, sync_bn=self.config.sync_bn)
@@ -304,13 +338,7 @@ class Trainer:
         weights = self._loss_weights(stage, model)
         self.train_set.set_epoch(0, 0)
         self.sampler.set_position(0, 0)
-        left, right, gt = next(iter(self.loader))
-        times = []
-        for _ in range(warmup + repeats):
-            started = time.perf_counter()
-            self._step(train_model, optimizer, scaler, weights, left, right, gt)
-            times.append(time.perf_counter() - started)
-        return times[warmup:]
+        return functools.partial(self._step, train_model, optimizer, scaler, weights)
 
     def _train_epoch(self, stage_index: int, epoch: int, train_model: nn.Module,
                      optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler,
@@ -326,9 +354,10 @@ class Trainer:
         self.sampler.set_position(run_epoch, self.progress.batch * self.rank_batch)
         total = self.epoch_batches()
         sums = {"loss": 0.0, "epe": 0.0, "n": 0}
+        wait = DataWait()
         bar = tqdm(total=total, initial=self.progress.batch, disable=not self.context.is_main,
                    desc=f"{stage.name} {epoch + 1}/{stage.epochs}", dynamic_ncols=True, leave=False)
-        for left, right, gt in self._batches():
+        for left, right, gt in wait.timed(self._batches()):
             if self.progress.batch >= total:
                 break
             stage_step = epoch * total + self.progress.batch
@@ -350,7 +379,7 @@ class Trainer:
                 self._save(LAST, train_model, optimizer, scaler)
         bar.close()
         count = max(sums["n"], 1)
-        return {"loss": sums["loss"] / count, "epe": sums["epe"] / count}
+        return {"loss": sums["loss"] / count, "epe": sums["epe"] / count, "data_wait": wait.fraction()}
 
     def _batches(self) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """The loader's batches; a data error from a worker is raised with its own message only."""
@@ -460,6 +489,12 @@ class Trainer:
                 epoch=self.progress.epoch,
             )
         barrier(self.context)
+
+
+def _yield_to_the_step(_worker_id: int) -> None:
+    """A CPU run's loader workers share the cores with the step's threads: at the lowest priority
+    they render and decode in the step's idle moments instead of stalling its parallel regions."""
+    os.nice(19)
 
 
 def run_training(config: TrainConfig, out_dir: str | Path | None = None, resume: str | None = None,
