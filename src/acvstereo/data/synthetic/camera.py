@@ -11,6 +11,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from .channels import scaled
+
 
 def photometric_jitter_v1(rng: np.random.Generator, image: np.ndarray) -> np.ndarray:
     """Per-view camera differences of v1: gain per channel, gamma, offset and sensor noise."""
@@ -42,7 +44,9 @@ class Camera:
         out = image
         if self.blur_sigma > 0:
             out = cv2.GaussianBlur(out, (0, 0), self.blur_sigma)
-        out = out * (_vignetting(*image.shape[:2], self.vignetting)[..., None] * self.gains.astype(np.float32))
+        falloff = scaled(self.gains.astype(np.float32), _vignetting(*image.shape[:2], self.vignetting))
+        # In the image's layout (channels last): a product of differently laid out arrays is slower.
+        out = out * np.ascontiguousarray(falloff)
         out = np.clip(out + np.float32(self.black_level), 0, 1) ** np.float32(self.gamma)
         # Uniform noise of the drawn standard deviation: as good as Gaussian here and 8× cheaper to draw.
         noise = rng.random(out.shape, dtype=np.float32) - np.float32(0.5)

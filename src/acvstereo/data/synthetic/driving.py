@@ -66,22 +66,23 @@ class Street:
         return np.stack([x, y], axis=1)
 
     def pixel_box(self, box: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray] | None:
-        """Pixel-centre grids ``xs``, ``ys`` of ``box`` within what either view can see of the left
-        frame (``0 ≤ x < W + high``); None where that is empty."""
+        """Pixel-centre columns ``xs`` ``[1, W]`` and rows ``ys`` ``[H, 1]`` of ``box`` within what
+        either view can see of the left frame (``0 ≤ x < W + high``); None where that is empty."""
         x0, x1 = max(np.floor(box[0]), -1.0), min(np.ceil(box[2]), self.width + self.high + 1)
         y0, y1 = max(np.floor(box[1]), -1.0), min(np.ceil(box[3]), self.height + 1.0)
         if x1 < x0 or y1 < y0:
             return None
         # At least 2×2 samples: a pixel footprint needs neighbours.
         x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
-        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+        ys, xs = np.ogrid[y0:y1 + 1, x0:x1 + 1]
         return xs.astype(np.float64), ys.astype(np.float64)
 
 
 def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, float], painter: Painter,
                    coordinates: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]) -> Layer | None:
     """A layer whose texture is ``painter`` applied to the surface ``coordinates`` of each pixel of
-    the shape's bounding box."""
+    the shape's bounding box. ``coordinates`` get the box's columns ``[1, W]`` and rows ``[H, 1]``,
+    so a coordinate that varies along one image axis only stays a row or a column (far less work)."""
     grid = street.pixel_box(shape.bbox())
     if grid is None:
         return None
@@ -89,7 +90,8 @@ def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, floa
     with np.errstate(divide="ignore", invalid="ignore"):
         u, v = coordinates(xs, ys)
     u, v = np.nan_to_num(u, posinf=1e6, neginf=-1e6), np.nan_to_num(v, posinf=1e6, neginf=-1e6)
-    image = painter(u, v, pixel_footprint(u, v))
+    footprint = pixel_footprint(u, v)
+    image = np.broadcast_to(painter(u, v, footprint), (*footprint.shape, 3))
     return Layer(shape, plane, image_texture(np.clip(image, 0, 1), xs[0, 0], ys[0, 0]))
 
 
@@ -312,7 +314,8 @@ def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int
     edges = (left, left + lanes * lane_width)
     far = street.depth_of(rng.uniform(1.5, 5.0))
     if rng.random() < 0.7:
-        layers.append(_skyline(rng, street, sky_image[int(street.horizon)].mean(axis=0)))
+        # A contiguous copy of the row: the mean's rounding depends on the memory layout.
+        layers.append(_skyline(rng, street, np.ascontiguousarray(sky_image[int(street.horizon)]).mean(axis=0)))
     layers.append(_ground(rng, street, sky_disparity, edges, lane_width))
     for side, edge in ((-1, edges[0]), (1, edges[1])):
         layers += _side(rng, street, side, edge, far)

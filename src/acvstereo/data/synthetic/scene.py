@@ -139,7 +139,7 @@ class StereoScene:
         if view not in VIEWS:
             raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
         background, y = self.layers[0], row_y[:, None]
-        # C-contiguous copies: _zbuffer updates them through flat views.
+        # Writable copies: _zbuffer updates them in place.
         surface_x = np.array(np.broadcast_to(background.surface_x(view, x, y), x.shape), np.float64, order="C")
         front = (np.ascontiguousarray(background.disparity(surface_x, y)), np.zeros(x.shape, np.int64), surface_x)
         self._zbuffer(view, x, row_y, offsets, front, self._depth_order)
@@ -148,36 +148,35 @@ class StereoScene:
     def _zbuffer(self, view: str, x: np.ndarray, row_y: np.ndarray, offsets: tuple[float, float] | None,
                  front: Front, layers: tuple[int, ...]) -> None:
         """Let ``layers`` (indices) update ``front`` (disparity, layer index and surface x, each
-        ``[R, C]`` like ``x``, C-contiguous) in place wherever they are nearer, or as near with a
-        lower index.
+        ``[R, C]`` like ``x``) in place wherever they are nearer, or as near with a lower index.
 
         Row ``r`` of ``x`` lies at ``y = row_y[r]`` (sorted). ``offsets = (low, high)`` promises
         ``x[r, c] = c − o`` with ``low <= o <= high`` (pixel grids), which lets each layer visit only
         the columns its bounding box can reach; None: any x.
         """
         on_grid = offsets == (0.0, 0.0)
-        width, flat_x = x.shape[1], x.reshape(-1)
-        best, best_layer, surface_x = (values.reshape(-1) for values in front)
         for index in layers:
             layer = self.layers[index]
             box = layer.view_bbox(view)
             reach = np.inf if box is None else layer.disparity_range(layer.shape.bbox())[1]
-            rows, cols = _band(row_y, box), _columns(box, offsets, reach, width)
+            rows, cols = _band(row_y, box), _columns(box, offsets, reach, x.shape[1])
+            best, best_layer, surface_x = (values[rows, cols] for values in front)
+            xs = np.arange(cols.start, cols.stop, dtype=np.float64) if on_grid else x[rows, cols]
+            ys = row_y[rows, None]
             # Points already showing something nearer than this layer can get stay as they are.
-            todo = front[0][rows, cols] <= reach
+            todo = best <= reach
             if box is not None and not on_grid:
-                todo &= (x[rows, cols] >= box[0]) & (x[rows, cols] <= box[2])
-            row, col = np.nonzero(todo)
-            row, col = row + rows.start, col + cols.start
-            points, ys = row * width + col, row_y[row]
-            xs = layer.surface_x(view, col.astype(np.float64) if on_grid else flat_x[points], ys)
-            disparity, current = layer.disparity(xs, ys), best[points]
-            won = disparity > current
-            tied = np.flatnonzero(disparity == current)
-            won[tied] = index < best_layer[points[tied]]
-            won[won] = layer.shape.contains(xs[won], ys[won])
-            points, disparity, xs = points[won], disparity[won], xs[won]
-            best[points], best_layer[points], surface_x[points] = disparity, index, xs
+                todo &= (xs >= box[0]) & (xs <= box[2])
+            xs = np.broadcast_to(layer.surface_x(view, xs, ys), todo.shape)
+            disparity = np.broadcast_to(layer.disparity(xs, ys), todo.shape)
+            won = disparity > best
+            tied = disparity == best
+            if tied.any():
+                won |= tied & (index < best_layer)
+            won &= todo
+            won[won] = layer.shape.contains(xs[won], np.broadcast_to(ys, todo.shape)[won])
+            for target, value in zip((best, best_layer, surface_x), (disparity, index, xs)):
+                np.copyto(target, value, where=won)
 
     def _colors(self, layer_index: np.ndarray, surface_x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Texture colours ``[N, 3]`` of the surface points ``(surface_x, y)`` on their layers."""
@@ -191,7 +190,9 @@ class StereoScene:
             if stop > start:
                 planes[:, start:stop] = layer.texture.sample_planes(xs[start:stop], ys[start:stop])
         color = np.empty((y.size, 3), np.float32)
-        color[order] = planes.T
+        # A channel at a time: numpy scatters single values three times faster than transposed rows.
+        for channel, plane in zip(color.T, planes):
+            channel[order] = plane
         return color
 
     def sample(self, view: str, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

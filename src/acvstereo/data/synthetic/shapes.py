@@ -39,15 +39,21 @@ class Polygon:
     vertices: np.ndarray
 
     def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Even-odd rule, one edge at a time (points of any shape)."""
+        """Even-odd rule, one edge at a time (points of any shape); where the points are sorted by
+        y, as the renderer passes them, each edge visits only the run of points it straddles."""
         shape, x, y = np.shape(x), np.ravel(x), np.ravel(y)
         inside = np.zeros(x.shape, bool)
+        by_row = bool(np.all(y[1:] >= y[:-1])) and not np.isnan(self.vertices).any()
         for (xi, yi), (xj, yj) in zip(self.vertices, np.roll(self.vertices, 1, axis=0)):
             if yi == yj:
                 continue  # a horizontal edge straddles no row
-            straddles = (yi > y) != (yj > y)
-            crossing_x = xi + (y - yi) * (xj - xi) / (yj - yi)
-            inside ^= straddles & (x < crossing_x)
+            if by_row:  # the points with min(yi, yj) <= y < max(yi, yj)
+                run, straddles = slice(*np.searchsorted(y, sorted((yi, yj)))), True
+            else:
+                run, straddles = slice(None), (yi > y) != (yj > y)
+            # A vertical edge's crossing is xi at every row it straddles (the formula adds ±0 there).
+            crossing_x = xi if xi == xj else xi + (y[run] - yi) * (xj - xi) / (yj - yi)
+            inside[run] ^= straddles & (x[run] < crossing_x)
         return inside.reshape(shape)
 
     def bbox(self) -> Box:

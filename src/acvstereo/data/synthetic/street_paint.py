@@ -3,49 +3,85 @@ road, up a facade, across a car), so that lane markings converge to the vanishin
 shrink with distance exactly as a camera sees them.
 
 Each painter gets the surface coordinates ``(u, v)`` of every pixel of a layer's bounding box in the
-left frame, and the footprint of one pixel there (surface units per pixel); detail finer than the
-footprint is faded out rather than aliased. The result is an image in left-frame pixels, glued with
-:func:`image_texture`: both views sample the same surface points of it, as with every texture.
+left frame (arrays that broadcast over the box: one that varies along one image axis only is a row
+or a column), and the footprint of one pixel there (surface units per pixel, at every pixel); detail
+finer than the footprint is faded out rather than aliased. The result is an image in left-frame
+pixels, glued with :func:`image_texture`: both views sample the same surface points of it, as with
+every texture.
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
+from .channels import channels, planar, scaled
 from .texture import Texture
 
 NOISE_GRID = 64
 
 
 def image_texture(image: np.ndarray, x0: float, y0: float) -> Texture:
-    """A texture whose pixel ``(0, 0)`` lies at left-frame point ``(x0, y0)`` (unit scale)."""
-    return Texture(np.ascontiguousarray(image, np.float32), np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0]]))
+    """A texture whose pixel ``(0, 0)`` lies at left-frame point ``(x0, y0)`` (unit scale); the image
+    keeps its memory layout (painted ones are colour planes, which torch then takes without a copy)."""
+    return Texture(np.asarray(image, np.float32), np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0]]))
 
 
 def pixel_footprint(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Surface units one pixel spans at each pixel: the larger of the row and column steps."""
-    (u_y, u_x), (v_y, v_x) = np.gradient(u), np.gradient(v)
-    step = np.maximum(np.hypot(u_x, v_x), np.hypot(u_y, v_y))
+    (u_y, u_x), (v_y, v_x) = _steps(u), _steps(v)
+    step = np.broadcast_to(np.maximum(np.hypot(u_x, v_x), np.hypot(u_y, v_y)), np.broadcast_shapes(u.shape, v.shape))
     return np.nan_to_num(step, nan=1e6, posinf=1e6).astype(np.float32)
+
+
+def _steps(coordinate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.gradient(coordinate)``, the row and the column steps, without its work along an axis
+    where ``coordinate`` is constant (of size 1, broadcasting): the steps there are 0."""
+    return tuple(np.zeros((1, 1)) if coordinate.shape[axis] == 1 else np.gradient(coordinate, axis=axis)
+                 for axis in (0, 1))
 
 
 def octave_noise(rng: np.random.Generator, u: np.ndarray, v: np.ndarray, footprint: np.ndarray,
                  cell: float, octaves: int = 5, persistence: float = 0.6) -> np.ndarray:
     """Value noise in ``[0, 1]`` with cells of ``cell`` surface units halving per octave; an octave
     fades to its mean where its cells are smaller than the pixel footprint (no aliasing far away)."""
-    total = np.zeros(u.shape, np.float32)
+    total = np.zeros(footprint.shape, np.float32)
+    double_footprint = footprint * np.float32(2.0)
     weight, norm = 1.0, 0.0
     for octave in range(octaves):
         size = cell / 2**octave
         grid = rng.random((NOISE_GRID, NOISE_GRID), dtype=np.float32)
-        map_u = np.mod(u / size, NOISE_GRID).astype(np.float32)
-        map_v = np.mod(v / size, NOISE_GRID).astype(np.float32)
-        sample = cv2.remap(grid, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-        fade = np.clip(2.0 - 2.0 * footprint / size, 0, 1)
-        total += np.float32(weight) * (fade * sample + (1 - fade) * np.float32(0.5))
+        faded = _faded_octave(grid, u, v, double_footprint, size)
+        faded *= np.float32(weight)
+        total += faded
         norm += weight
         weight *= persistence
     return total / np.float32(norm)
+
+
+def _faded_octave(grid: np.ndarray, u: np.ndarray, v: np.ndarray, double_footprint: np.ndarray,
+                  size: float) -> np.ndarray:
+    """``fade·sample + (1 − fade)·0.5``: ``grid`` sampled at ``(u, v) / size``, faded by ``fade =
+    clip(2 − 2·footprint / size, 0, 1)`` to its mean where a pixel spans its cells."""
+    map_u, map_v = (np.ascontiguousarray(np.broadcast_to(_grid_coordinate(coordinate, size), double_footprint.shape))
+                    for coordinate in (u, v))
+    sample = cv2.remap(grid, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    fade = double_footprint / size
+    np.clip(np.subtract(2.0, fade, out=fade), 0, 1, out=fade)
+    sample *= fade
+    np.subtract(1, fade, out=fade)
+    fade *= np.float32(0.5)
+    sample += fade
+    return sample
+
+
+def _grid_coordinate(coordinate: np.ndarray, size: float) -> np.ndarray:
+    """``np.mod(coordinate / size, NOISE_GRID)`` as float32, bit for bit (for values that are not
+    subnormal) at a third of its cost: ``NOISE_GRID`` is a power of two, so dividing by it and
+    multiplying by it are exact, and the one rounding, of ``turns − floor(turns)``, is that of the
+    ``fmod(x, NOISE_GRID) + NOISE_GRID`` which ``np.mod`` computes for negative ``x``."""
+    turns = coordinate / (size * NOISE_GRID)
+    turns -= np.floor(turns)
+    return np.multiply(turns, NOISE_GRID, out=np.empty(turns.shape, np.float32), casting="same_kind")
 
 
 def band(coordinate: np.ndarray, center: float, half_width: float, footprint: np.ndarray) -> np.ndarray:
@@ -65,13 +101,19 @@ def dashes(coordinate: np.ndarray, period: float, duty: float, phase: float, foo
 
 def colorize(shade: np.ndarray, color: np.ndarray) -> np.ndarray:
     """``[H, W]`` brightness times an RGB ``color`` → ``[H, W, 3]`` float32."""
-    return shade[..., None] * np.asarray(color, np.float32)
+    return scaled(np.asarray(color, np.float32), shade)
 
 
 def blend(base: np.ndarray, color: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     """``base`` with ``color`` (RGB or an image) laid over where ``coverage`` says."""
-    coverage = coverage[..., None].astype(np.float32)
-    return base * (1 - coverage) + np.asarray(color, np.float32) * coverage
+    coverage, color = np.asarray(coverage, np.float32), np.asarray(color, np.float32)
+    keep = 1 - coverage
+    shape = np.broadcast_shapes(np.shape(base), color.shape, (*coverage.shape, 3))
+    out = planar(shape, np.result_type(base, color))
+    for target, base_channel, color_channel in zip(channels(out), channels(base, shape), channels(color, shape)):
+        np.multiply(base_channel, keep, out=target)
+        target += color_channel * coverage
+    return out
 
 
 def muted(rng: np.random.Generator, low: float = 0.2, high: float = 0.8, saturation: float = 0.25) -> np.ndarray:
@@ -107,18 +149,18 @@ def paint_road(rng: np.random.Generator, lateral: np.ndarray, forward: np.ndarra
         image = blend(image, paint, 0.85 * band(forward, stop, rng.uniform(0.2, 0.5), footprint) * road)
     shadow = octave_noise(rng, lateral, forward, footprint, cell=rng.uniform(4, 12), octaves=3)
     darkness = np.clip((shadow - rng.uniform(0.45, 0.6)) * 12, 0, 1) * rng.uniform(0.3, 0.6)
-    return image * (1 - darkness[..., None])
+    return scaled(image, 1 - darkness)
 
 
 def paint_sky(rng: np.random.Generator, height: int, width: int, horizon: float) -> np.ndarray:
     """A smooth sky, brighter towards ``horizon`` (row), with faint clouds; sometimes overexposed
     to flat white, as a car camera exposed for the road records it."""
     rows = np.arange(height, dtype=np.float32)[:, None]
-    toward_horizon = np.clip(1 - (horizon - rows) / max(horizon, 1.0), 0, 1) * np.ones((1, width), np.float32)
+    toward_horizon = np.clip(1 - (horizon - rows) / max(horizon, 1.0), 0, 1)
     top, bottom = muted(rng, 0.45, 0.85, 0.3), muted(rng, 0.7, 1.0, 0.08)
-    image = blend(np.broadcast_to(top, (height, width, 3)).copy(), bottom, toward_horizon)
-    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
-    clouds = octave_noise(rng, xs, ys * 3, np.ones_like(xs), cell=rng.uniform(60, 200), octaves=4)
+    image = blend(top, bottom, toward_horizon)
+    ys, xs = (axis.astype(np.float32) for axis in np.ogrid[0:height, 0:width])
+    clouds = octave_noise(rng, xs, ys * 3, np.ones((height, width), np.float32), cell=rng.uniform(60, 200), octaves=4)
     image = blend(image, np.array([0.95, 0.95, 0.97], np.float32), np.clip(clouds - 0.45, 0, 1) * rng.uniform(0, 1.2))
     if rng.random() < 0.3:
         image *= np.float32(rng.uniform(1.3, 2.0))
@@ -131,7 +173,9 @@ def paint_facade(rng: np.random.Generator, along: np.ndarray, up: np.ndarray, fo
     grain = octave_noise(rng, along, up, footprint, cell=rng.uniform(0.3, 3.0), octaves=5)
     image = colorize(0.7 + 0.6 * grain, wall)
     if rng.random() < 0.4:  # brick courses
-        image *= (1 - 0.25 * dashes(up, rng.uniform(0.15, 0.3), 0.15, 0.0, footprint))[..., None]
+        courses = 1 - 0.25 * dashes(up, rng.uniform(0.15, 0.3), 0.15, 0.0, footprint)
+        for channel in channels(image):
+            channel *= courses
     floor, bay = rng.uniform(5, 7), rng.uniform(3, 8)
     window = dashes(up, floor, rng.uniform(0.35, 0.6), rng.uniform(0, floor), footprint)
     window = window * dashes(along, bay, rng.uniform(0.3, 0.7), rng.uniform(0, bay), footprint)
@@ -173,4 +217,4 @@ def paint_vehicle(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, 
         image = blend(image, np.array([0.7, 0.05, 0.05], np.float32), lamp.astype(np.float32))
         plate = (np.abs(across - 0.5) < 0.12) & (np.abs(up - 0.3) < 0.06)
         image = blend(image, np.array([0.9, 0.9, 0.85], np.float32), plate.astype(np.float32))
-    return np.clip(image, 0, 1)
+    return image
