@@ -125,4 +125,5 @@ def test_benchmark_train_on_a_configs_data_reports_the_wait_for_data(tmp_path, c
     assert len(report["loaded_times_s"]) == 4
     assert report["loaded_step_s"] == pytest.approx(statistics.median(report["loaded_times_s"]))
     assert 0.0 <= report["data_wait_fraction"] < 1.0
+    assert report["loaded_wall_s_per_step"] >= min(report["loaded_times_s"])
     assert f"on the data of {recipe} (1 loader worker(s))" in capsys.readouterr().out

@@ -91,8 +91,8 @@ def _run_train(args: argparse.Namespace, models: list[str]) -> int:
     print(format_split(report["split"]))
     if args.data:
         print(f"on the data of {args.data} ({report['num_workers']} loader worker(s)): median "
-              f"{report['loaded_step_s']:.3f} s a step, {100 * report['data_wait_fraction']:.1f} % of it "
-              f"waiting for data")
+              f"{report['loaded_step_s']:.3f} s a step, {report['loaded_wall_s_per_step']:.3f} s of wall time "
+              f"a step with the waits, {100 * report['data_wait_fraction']:.1f} % of it waiting for data")
     print(f"wrote {target}")
     return 0
 

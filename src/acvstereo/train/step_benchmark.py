@@ -55,7 +55,8 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
     """Time ``repeats`` training steps of ``model`` (complete stage, its default loss weights) at
     ``batch × 3 × height × width`` with ``threads`` CPU threads; returns the report, whose
     ``train_step_s`` is the median, ``precision`` the precision actually run and ``split`` the
-    per-stage split; with ``data`` also ``loaded_step_s`` and ``data_wait_fraction``."""
+    per-stage split; with ``data`` also ``loaded_step_s``, ``data_wait_fraction`` and
+    ``loaded_wall_s_per_step`` (steps and waits together: what a run gets)."""
     if precision not in TRAIN_PRECISIONS:
         raise ValueError(f"training precision must be one of {', '.join(TRAIN_PRECISIONS)}, got {precision!r}")
     if min(batch, threads, repeats) < 1 or warmup < 0:
@@ -101,6 +102,6 @@ def _loaded_steps(config: TrainConfig, data: str, context: DistributedContext, r
     loaded = validate_config(dataclasses.replace(
         config, train_data=recipe.train_data, num_workers=recipe.num_workers, seed=recipe.seed),
         check_paths=True)
-    times, wait = Trainer(loaded, Path("."), context).time_loaded_steps(repeats, warmup)
+    times, wait, wall = Trainer(loaded, Path("."), context).time_loaded_steps(repeats, warmup)
     return {"data": data, "num_workers": recipe.num_workers, "loaded_step_s": statistics.median(times),
-            "loaded_times_s": times, "data_wait_fraction": wait}
+            "loaded_times_s": times, "data_wait_fraction": wait, "loaded_wall_s_per_step": wall}

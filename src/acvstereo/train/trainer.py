@@ -300,20 +300,21 @@ class Trainer:
         return stage.loss_weights or list(default_loss_weights(self.config.model, model, stage.attention_only,
                                                                stage.freeze_attention))
 
-    def time_loaded_steps(self, repeats: int, warmup: int = 1) -> tuple[list[float], float]:
+    def time_loaded_steps(self, repeats: int, warmup: int = 1) -> tuple[list[float], float, float]:
         """Seconds of each of ``repeats`` training steps of the first stage on batches from the
-        training loader (as :meth:`_train_epoch` runs them), after ``warmup`` untimed steps, and the
-        fraction of the timed wall time spent waiting for the loader."""
+        training loader (as :meth:`_train_epoch` runs them), after ``warmup`` untimed steps; the
+        fraction of the timed wall time spent waiting for the loader; and that wall time per step."""
         step = self._first_stage_step()
         batches, times = self._batches(), []
         for _ in range(warmup):
             step(*next(batches))
         wait = DataWait()
+        started = time.perf_counter()
         for left, right, gt in itertools.islice(wait.timed(batches), repeats):
-            started = time.perf_counter()
+            step_started = time.perf_counter()
             step(left, right, gt)
-            times.append(time.perf_counter() - started)
-        return times, wait.fraction()
+            times.append(time.perf_counter() - step_started)
+        return times, wait.fraction(), (time.perf_counter() - started) / repeats
 
     def time_steps(self, repeats: int, warmup: int = 1) -> list[float]:
         """Seconds of each of ``repeats`` full training steps of the first stage (forward, loss,
