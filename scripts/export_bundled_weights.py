@@ -182,20 +182,36 @@ def inherited_lineage(metadata: dict[str, str] | None) -> list[Segment]:
 
 def inherited_curve(metadata: dict[str, str] | None, model: str) -> dict[int, dict[str, dict]]:
     """The validation curve of the weights the run warm-started from: their metadata's ``curve``, or
-    for the legacy weights the table of the committed card (rows ``| step (total step) | ...``)."""
+    for the legacy weights their rows in the committed card's curve table (up to their total step)."""
     if metadata is None:
         return {}
     if "curve" in metadata:
         return {int(step): sets for step, sets in json.loads(metadata["curve"]).items()}
     if not _is_legacy(metadata):
         return {}
+    last = int(metadata["total_steps"])
+    points = card_curve((WEIGHTS_DIR / f"{model}.md").read_text())
+    return {step: sets for step, sets in points.items() if step <= last}
+
+
+# Curve rows of a model card: the legacy cards' ``| step (total step) | ...`` over LEGACY_COLUMNS,
+# and since weights v3 ``| total step | ...`` over CURVE_COLUMNS (what curve_table writes).
+_CARD_ROWS = ((re.compile(r"\| \d+ \((\d+)\) \|(.*)\|"), LEGACY_COLUMNS),
+              (re.compile(r"\| (\d+) \|(.*)\|"), tuple(label for label, _ in CURVE_COLUMNS)))
+
+
+def card_curve(card: str) -> dict[int, dict[str, dict]]:
+    """The points of a model card's curve table, without the sets a row has no value for."""
     points = {}
-    for line in (WEIGHTS_DIR / f"{model}.md").read_text().splitlines():
-        match = re.fullmatch(r"\| \d+ \((\d+)\) \|(.*)\|", line.strip())
-        if match:
-            values = [float(cell) for cell in match.group(2).split("|")]
+    for line in card.splitlines():
+        for pattern, labels in _CARD_ROWS:
+            match = pattern.fullmatch(line.strip())
+            cells = match.group(2).split("|") if match else []
+            if len(cells) != 2 * len(labels) or not all(re.fullmatch(r" (nan|[\d.]+) ", cell) for cell in cells):
+                continue
+            values = [float(cell) for cell in cells]
             points[int(match.group(1))] = {label: {"epe": values[2 * i], "thres2": values[2 * i + 1]}
-                                           for i, label in enumerate(LEGACY_COLUMNS)}
+                                           for i, label in enumerate(labels) if not np.isnan(values[2 * i])}
     return points
 
 
