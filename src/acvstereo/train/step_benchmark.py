@@ -1,6 +1,6 @@
 """Training-step benchmark: median seconds of one full trainer step (``acvstereo benchmark --train``).
 
-The step is the trainer's own (:meth:`Trainer.time_steps`): forward in the run's precision and layout,
+The step is the trainer's own (:meth:`Trainer.timing_step`): forward in the run's precision and layout,
 the multi-output loss, backward, gradient clipping and the Adam step, on one batch already in memory,
 so data loading is not counted. Timings are medians after a warm-up, measured in this process. One
 more step runs under the profiler for the split of the step into the forward and the backward of
@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import statistics
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from torch.utils.data import Dataset
@@ -71,9 +72,10 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
     try:
         context = DistributedContext(device=torch.device(device))
         trainer = Trainer(config, Path("."), context, train_set=_RandomPairs(batch, height, width, max_disp))
-        times = trainer.time_steps(repeats, warmup)
+        step, samples = trainer.timing_step(), next(iter(trainer.loader))
+        times = _timed_calls(lambda: step(*samples), repeats, warmup)
         median = statistics.median(times)
-        split = _split(trainer, median, device)
+        split = split_step(lambda: step(*samples), median, device)  # the same warm model
         loaded = _loaded_steps(config, data, context, repeats, warmup) if data else {}
     finally:
         torch.set_num_threads(previous_threads)
@@ -87,12 +89,16 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
     }
 
 
-def _split(trainer: Trainer, step_s: float, device: str) -> dict[str, Any]:
-    """The per-stage split of one more (profiled) step, after one warm-up step of a fresh model."""
-    step = trainer._first_stage_step()
-    batch = next(iter(trainer.loader))
-    step(*batch)
-    return split_step(lambda: step(*batch), step_s, device)
+def _timed_calls(call: Callable[[], Any], repeats: int, warmup: int) -> list[float]:
+    """Seconds of each of ``repeats`` calls of ``call`` after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        call()
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - started)
+    return times
 
 
 def _loaded_steps(config: TrainConfig, data: str, context: DistributedContext, repeats: int,

@@ -304,7 +304,7 @@ class Trainer:
         """Seconds of each of ``repeats`` training steps of the first stage on batches from the
         training loader (as :meth:`_train_epoch` runs them), after ``warmup`` untimed steps; the
         fraction of the timed wall time spent waiting for the loader; and that wall time per step."""
-        step = self._first_stage_step()
+        step = self.timing_step()
         batches, times = self._batches(), []
         for _ in range(warmup):
             step(*next(batches))
@@ -316,21 +316,10 @@ class Trainer:
             times.append(time.perf_counter() - step_started)
         return times, wait.fraction(), (time.perf_counter() - started) / repeats
 
-    def time_steps(self, repeats: int, warmup: int = 1) -> list[float]:
-        """Seconds of each of ``repeats`` full training steps of the first stage (forward, loss,
-        backward, clipping, optimiser step) on the first batch, held in memory, after ``warmup``
-        untimed steps: what ``acvstereo benchmark --train`` reports."""
-        step = self._first_stage_step()
-        left, right, gt = next(iter(self.loader))
-        times = []
-        for _ in range(warmup + repeats):
-            started = time.perf_counter()
-            step(left, right, gt)
-            times.append(time.perf_counter() - started)
-        return times[warmup:]
-
-    def _first_stage_step(self) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], Any]:
-        """One training step of the first stage's model and optimiser (from epoch 0), for timing."""
+    def timing_step(self) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], Any]:
+        """One full training step (forward, loss, backward, clipping, optimiser step) of a fresh
+        first-stage model and optimiser (from epoch 0), called as ``step(left, right, gt)``: what
+        ``acvstereo benchmark --train`` times."""
         stage = self.config.stages[0]
         model, _ = self._build_model(0)
         train_model = wrap_model(model, self.context, sync_bn=self.config.sync_bn)
