@@ -7,7 +7,10 @@
 # synthetic scenes (v1) for the first 1,800 fine-tuning steps, then v2 clutter (35 %); since the
 # ninth session (v3 of the weights) 55 % real (now with 14 more ETH3D scenes and a KITTI frame),
 # 20 % v2 clutter and 25 % v2 driving scenes (streets from a car camera, 320x1024 renders), in
-# 256x512 crops (up from 256x384) to hold KITTI's wide disparity range.
+# 256x512 crops (up from 256x384) to hold KITTI's wide disparity range. From step 3,000 (tenth
+# session), with KITTI and Motorcycle flat for 1,500 steps at lr 6.25e-5: the one KITTI training frame
+# gets its own 5 % of the mix (taken from the real 55 %; before, it was ~1 % of the samples), and the
+# lr halves at steps 3,500, 4,000 and 4,500.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -28,7 +31,7 @@ init_checkpoint: bundled
 train_data:
   - name: folder
     root: ../shared/data/real_train
-    weight: 0.55
+    weight: 0.50
     scale: [0.8, 1.25]
     crop: [256, 512]
     pad_if_smaller: true
@@ -38,6 +41,14 @@ train_data:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
+  - name: folder
+    root: ../shared/data/real_train
+    weight: 0.05
+    scale: [0.8, 1.25]
+    crop: [256, 512]
+    pad_if_smaller: true
+    camera_jitter: 1.0
+    options: {names: [kitti15_000000]}
   - name: synthetic
     weight: 0.2
     crop: [256, 512]
@@ -81,7 +92,9 @@ stages:
     warmup_steps: 250
     # Halve the lr after 750, 1,000 and 1,250 steps: at 256x512 crops one 3-hour CPU working
     # period trains ~1,300 steps, so its export has had the decay.
-    lr_milestones: [3, 4, 5]
+    # Then at 3,500, 4,000 and 4,500 steps (epochs 14, 16, 18): KITTI and Motorcycle had been flat
+    # for 1,500 steps at 6.25e-5 (tenth session).
+    lr_milestones: [3, 4, 5, 14, 16, 18]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
 save_every_steps: 100
