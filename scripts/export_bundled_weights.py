@@ -215,6 +215,31 @@ def card_curve(card: str) -> dict[int, dict[str, dict]]:
     return points
 
 
+def previous_export(model: str, inherited: list[Segment]) -> tuple[int, str] | None:
+    """(run step, data mix) of the committed weights where they were exported from the same run
+    (their lineage extends the lineage the run inherited), else None."""
+    path = WEIGHTS_DIR / f"{model}.safetensors"
+    metadata = weights_metadata(path) if path.is_file() else {}
+    lineage = lineage_from_metadata(metadata) or []
+    if len(lineage) <= len(inherited) or lineage[:len(inherited)] != inherited:
+        return None
+    return int(metadata["steps"]), lineage[-1].data
+
+
+def label_unrecorded_starts(records: list[dict], exported: tuple[int, str] | None, current: str) -> list[dict]:
+    """The run's records, each start logged without its data mix (before start records carried one)
+    given one: the mix the last export of this run described for starts before the step it was
+    exported at (``exported``: that step and mix), the run's own config for later starts, so that a
+    recipe changed between working periods is told apart."""
+    labelled = []
+    for record in records:
+        if record.get("event") == "start" and "data" not in record:
+            before_export = exported is not None and record["step"] < exported[0]
+            record = {**record, "data": exported[1] if before_export else current}
+        labelled.append(record)
+    return labelled
+
+
 def lineage_table(segments: list[Segment]) -> str:
     rows = ["| # | stage | steps | total after | hours | hardware | precision | data |",
             "|---:|---|---:|---:|---:|---|---|---|"]
@@ -254,7 +279,9 @@ def main() -> None:
     lineage = inherited_lineage(inherited)
     offset = sum(segment.steps for segment in lineage)
     records = read_run_records(args.run)
-    lineage += run_segments(records, steps, RUN_STAGE, describe_training_data(config["train_data"]),
+    current_data = describe_training_data(config["train_data"])
+    records = label_unrecorded_starts(records, previous_export(model_name, lineage), current_data)
+    lineage += run_segments(records, steps, RUN_STAGE, current_data,
                             unknown_hardware=args.hardware or describe_hardware("cpu"))
     points = {**inherited_curve(inherited, model_name), **curve(latest_records(records), offset, steps)}
     args.out.mkdir(parents=True, exist_ok=True)

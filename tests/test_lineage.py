@@ -45,6 +45,16 @@ def test_restarts_on_the_same_hardware_and_precision_merge():
     assert segment.hours == pytest.approx((410 + 310) / 3600)
 
 
+def test_a_restart_on_another_data_mix_is_a_new_segment_and_unrecorded_mixes_take_the_given_one():
+    records = [start(0, 0, AMD), *steps(10, 10, 50), {**start(700, 50, AMD), "data": "new mix"}, *steps(710, 60, 90)]
+    old, new = run_segments(records, last_step=90, stage="s", data="old mix")
+    assert (old.steps, old.data, new.steps, new.data) == (50, "old mix", 40, "new mix")
+    records.append({**start(1200, 90, AMD), "data": "new mix"})
+    records += steps(1210, 100, 120)
+    old, new = run_segments(records, last_step=120, stage="s", data="old mix")
+    assert (old.steps, new.steps) == (50, 70)                        # the same mix again: one segment
+
+
 def test_starts_logged_before_start_records_use_the_precision_line_and_the_given_hardware():
     records = [{"time": 0.0, "event": "summary", "text": "training precision: fp32"}, *steps(10, 10, 40),
                {"time": 900.0, "event": "resume", "step": 30},
@@ -71,6 +81,9 @@ def test_training_data_mix_is_described_by_share_and_source():
     assert describe_training_data(streets) == "100 % synthetic (generator v2, driving layout)"
     assert describe_training_data([{"name": "synthetic", "weight": None, "options": {}}]) == \
         "100 % synthetic (generator v1)"
+    one_frame = [{"name": "folder", "root": "real", "weight": 0.95, "options": {"exclude": ["a"]}},
+                 {"name": "folder", "root": "real", "weight": 0.05, "options": {"names": ["kitti15_000000"]}}]
+    assert describe_training_data(one_frame) == "95 % folder real, 5 % folder real (kitti15_000000)"
 
 
 def test_lineage_round_trips_through_safetensors_metadata(tmp_path):

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 import warnings
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,7 @@ from acvstereo.train.losses import (
     valid_disparity_mask,
 )
 from acvstereo.train.observe import RunLog, disparity_panels, format_epoch_summary
-from acvstereo.train.lineage import read_run_records, run_segments
+from acvstereo.train.lineage import describe_training_data, read_run_records, run_segments
 from acvstereo.train.averaging import build_weight_average
 from acvstereo.train.rng import capture_rng, restore_rng
 from acvstereo.train.schedule import lr_at_epoch, lr_at_step
@@ -734,6 +735,8 @@ def test_sigkill_mid_epoch_then_resume_continues_the_same_curve(helper, tmp_path
     starts = [r for r in read_run_records(out) if r.get("event") == "start"]
     assert [r["step"] for r in starts] == [0, saved["progress"]["global_step"]]
     assert starts[0]["hardware"] == describe_hardware("cpu") and starts[0]["world_size"] == 1
+    mix = describe_training_data([asdict(entry) for entry in config_from_dict(TINY_CONFIG).train_data])
+    assert starts[0]["data"] == starts[1]["data"] == mix
     (segment,) = run_segments(read_run_records(out), 12, stage="tiny", data="synthetic")
     assert segment.steps == 12 and segment.hours > 0
 

@@ -1,8 +1,8 @@
 """Where a set of weights comes from: the training segments behind them.
 
 A segment is a stretch of training on one kind of hardware in one precision. A run resumed on other
-machines has several (its ``metrics.jsonl`` gets an ``{"event": "start"}`` record at every start), and
-weights warm-started from other weights inherit those weights' segments. The whole history travels in
+machines has several (its ``metrics.jsonl`` gets an ``{"event": "start"}`` record at every start, with
+the data mix it trained on), and weights warm-started from other weights inherit those weights' segments. The whole history travels in
 the safetensors metadata under ``lineage`` (JSON), so a model card can say how every step was made.
 """
 from __future__ import annotations
@@ -70,7 +70,8 @@ def run_segments(records: Sequence[Mapping[str, Any]], last_step: int, stage: st
 
     Steps redone after a resume count once, for the start that kept them; the hours are the gaps
     between logged steps shorter than ``pause_s``, from each start, for the steps that were kept.
-    Consecutive starts on the same hardware in the same precision make one segment.
+    A start's data mix is its record's ``data`` (``data`` for starts logged without one).
+    Consecutive starts on the same hardware, in the same precision, on the same data make one segment.
     """
     starts = sorted(_starts(records, unknown_hardware), key=lambda s: s["time"])
     trains = [r for r in records if r.get("kind") == "train"]
@@ -81,20 +82,26 @@ def run_segments(records: Sequence[Mapping[str, Any]], last_step: int, stage: st
         steps = max(0, kept_until - start["step"])
         times = [start["time"]] + [r["time"] for r in trains
                                    if start["time"] <= r["time"] < end_time and r["step"] <= kept_until]
-        segment = Segment(stage, steps, _hours(times, pause_s), start["hardware"], start["precision"], data)
+        segment = Segment(stage, steps, _hours(times, pause_s), start["hardware"], start["precision"],
+                          start.get("data", data))
         previous = segments[-1] if segments else None
-        if previous and (previous.hardware, previous.precision) == (segment.hardware, segment.precision):
+        if previous and _same_conditions(previous, segment):
             segment = Segment(stage, previous.steps + steps, previous.hours + segment.hours,
-                              segment.hardware, segment.precision, data)
+                              segment.hardware, segment.precision, segment.data)
             segments.pop()
         if segment.steps:
             segments.append(segment)
     return segments
 
 
+def _same_conditions(a: Segment, b: Segment) -> bool:
+    return (a.hardware, a.precision, a.data) == (b.hardware, b.precision, b.data)
+
+
 def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
     """The mix of a config's ``train_data`` entries, e.g.
-    ``"65 % folder ../shared/data/real_train, 35 % synthetic (generator v2)"``."""
+    ``"65 % folder ../shared/data/real_train, 35 % synthetic (generator v2)"``; a folder entry that
+    keeps only some scenes (``options.names``) names them."""
     total = sum(entry.get("weight") or 1.0 for entry in train_data)
     parts = []
     for entry in train_data:
@@ -106,6 +113,8 @@ def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
             what = f"synthetic (generator {options.get('generator', 'v1')}{layout})"
         else:
             what = f"{name} {entry['root']}" if entry.get("root") else name
+            names = (entry.get("options") or {}).get("names")
+            what += f" ({', '.join(names)})" if names else ""
         parts.append(f"{share:.0f} % {what}")
     return ", ".join(parts)
 

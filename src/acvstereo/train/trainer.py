@@ -51,6 +51,7 @@ from ..distributed import (
     shutdown_distributed,
 )
 from .distributed import ResumableDistributedSampler, unwrap_model, wrap_model
+from .lineage import describe_training_data
 from .losses import default_loss_weights, multi_output_loss
 from .observe import DataWait, RunLog, format_epoch_summary
 from .rng import capture_rng, restore_rng, seed_everything
@@ -206,7 +207,8 @@ class Trainer:
         # (acvstereo.train.lineage), and weights exported from it describe each one.
         self.log.record({"event": "start", "step": self.progress.global_step,
                          "hardware": describe_hardware(self.device), "precision": self.precision_note,
-                         "world_size": self.context.world_size})
+                         "world_size": self.context.world_size,
+                         "data": describe_training_data([asdict(entry) for entry in self.config.train_data])})
         self.log.line(f"training precision: {self.precision_note}")
 
     def _check_fresh_out_dir(self) -> None:
