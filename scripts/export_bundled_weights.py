@@ -68,6 +68,9 @@ def parse_args() -> argparse.Namespace:
                         help="folder for the weights, card and curve (default: the package's; another one for a dry run)")
     parser.add_argument("--hardware", default="",
                         help="hardware of the run's starts logged without a 'start' record (default: this machine)")
+    parser.add_argument("--unrecorded-data", default="", metavar="MIX",
+                        help="data mix of the run's starts logged without one after its previous export "
+                             "(default: the run's config)")
     parser.add_argument("--peers", type=Path, metavar="FILE",
                         help="a scripts/compare_peers.py --json file whose PSMNet rows join the card's tables")
     parser.add_argument("--record-warm-start", metavar="MODEL",
@@ -280,7 +283,8 @@ def main() -> None:
     offset = sum(segment.steps for segment in lineage)
     records = read_run_records(args.run)
     current_data = describe_training_data(config["train_data"])
-    records = label_unrecorded_starts(records, previous_export(model_name, lineage), current_data)
+    records = label_unrecorded_starts(records, previous_export(model_name, lineage),
+                                      args.unrecorded_data or current_data)
     lineage += run_segments(records, steps, RUN_STAGE, current_data,
                             unknown_hardware=args.hardware or describe_hardware("cpu"))
     points = {**inherited_curve(inherited, model_name), **curve(latest_records(records), offset, steps)}

@@ -51,7 +51,8 @@ def test_synth_refuses_to_overwrite(tmp_path, capsys):
     assert (tmp_path / "disp" / "000000.pfm").read_bytes() != before
 
 
-@pytest.mark.parametrize("bad", [["--n", "0"], ["--size", "4x4"], ["--max-disp", "-1"]])
+@pytest.mark.parametrize("bad", [["--n", "0"], ["--size", "4x4"], ["--max-disp", "-1"], ["--see-through", "0.5"],
+                                 ["--layout", "driving", "--see-through", "2"]])
 def test_synth_rejects_bad_options(tmp_path, capsys, bad):
     assert main(["synth", "--out", str(tmp_path / "x"), *bad]) == 2
     assert capsys.readouterr().err.count("\n") == 1

@@ -1,6 +1,8 @@
 """The driving layout: a street from a car camera, its ground truth the projection of the street."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -120,3 +122,85 @@ def test_layout_is_selectable_and_validated(tmp_path):
     args = ["synth", "--out", str(out), "--n", "2", "--size", "96x320", "--seed", "4", "--layout", "driving"]
     assert main(args) == 0
     np.testing.assert_array_equal(read_pfm(out / "disp" / "000001.pfm"), expected["disparity"])
+
+
+def _see_through_scene(seed: int):
+    rng = np.random.default_rng(seed)
+    scene = driving_scene(rng, random_street(rng, SIZE, MAX_DISP), n_objects=(4, 6), see_through_p=1.0)
+    opaque = dataclasses.replace(scene, layers=tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers))
+    return scene, opaque
+
+
+# Seeds whose streets show vehicle windows in both views at SIZE.
+SEE_THROUGH_SEEDS = (0, 4, 5)
+
+
+@pytest.mark.parametrize("seed", SEE_THROUGH_SEEDS)
+def test_see_through_windows_blend_what_is_behind_them_and_keep_the_glass_as_ground_truth(seed):
+    scene, opaque = _see_through_scene(seed)
+    assert scene._translucent, "every vehicle has see-through windows at see_through_p=1"
+    for view in ("left", "right"):
+        image, disparity, layer_index = scene.render(view)
+        opaque_image, opaque_disparity, opaque_index = opaque.render(view)
+        np.testing.assert_array_equal(disparity, opaque_disparity)  # the glass stays the ground truth
+        np.testing.assert_array_equal(layer_index, opaque_index)
+        changed = np.abs(image - opaque_image).max(axis=-1) > 1e-6
+        assert changed.any() and np.isin(layer_index[changed], scene._translucent).all()
+        # At a changed pixel: opacity * glass colour + (1 - opacity) * the view without that vehicle face.
+        xs, ys = scene.pixel_grid()
+        rows, cols = np.nonzero(changed)
+        for r, c in list(zip(rows, cols))[:: max(1, len(rows) // 40)]:
+            index = layer_index[r, c]
+            without = dataclasses.replace(opaque, layers=tuple(
+                dataclasses.replace(layer, shape=_Nowhere()) if i == index else layer
+                for i, layer in enumerate(opaque.layers)))
+            behind, _, _ = without.sample(view, xs[r, c:c + 1], ys[r, c:c + 1])
+            surface = scene.visible_surface(view, xs[r, c:c + 1], ys[r, c:c + 1])[2]
+            alpha = scene.layers[index].opacity.sample_planes(surface, ys[r, c:c + 1])[0, 0]
+            assert 0.3 - 1e-6 <= alpha < 1
+            np.testing.assert_allclose(image[r, c], alpha * opaque_image[r, c] + (1 - alpha) * behind[0], atol=1e-5)
+
+
+class _Nowhere:
+    """A shape that contains no point (a layer removed from the scene without renumbering the rest)."""
+
+    def bbox(self):
+        return (-1e9, -1e9, -1e9 + 1, -1e9 + 1)
+
+    def contains(self, x, y):
+        return np.zeros(np.shape(x), bool)
+
+
+def test_see_through_windows_are_the_only_inconsistency_between_the_views():
+    scene, opaque = _see_through_scene(SEE_THROUGH_SEEDS[0])
+    left, disparity, layer_index = scene.render("left")
+    visible = ~scene.occlusion(disparity, layer_index)
+    xs, ys = scene.pixel_grid()
+    right = scene.sample("right", xs - disparity, ys)[0].reshape(left.shape)
+    glass = np.abs(left - opaque.render("left")[0]).max(axis=-1) > 1e-6
+    mismatch = np.abs(right - left).max(axis=-1) > 1e-4
+    assert not (mismatch & visible & ~glass).any()
+    assert mismatch[visible & glass].mean() > 0.3  # behind the glass the views see different things
+
+
+def test_see_through_is_a_validated_driving_option_and_off_by_default():
+    rng = lambda: np.random.default_rng(5)  # noqa: E731
+    assert not random_scene(rng(), SIZE, MAX_DISP, layout="driving")._translucent
+    assert random_scene(rng(), SIZE, MAX_DISP, layout="driving", see_through_p=1.0, n_objects=(3, 3))._translucent
+    with pytest.raises(ValueError, match="see_through_p is an option of layout='driving'"):
+        random_scene(rng(), SIZE, MAX_DISP, see_through_p=0.5)
+    with pytest.raises(ValueError, match=r"see_through_p must be a probability in \[0, 1\]"):
+        random_scene(rng(), SIZE, MAX_DISP, layout="driving", see_through_p=1.5)
+    item = SyntheticStereo(1, SIZE, seed=2, max_disp=MAX_DISP, layout="driving", see_through_p=1.0).pair(0)
+    expected = generate_pair(np.random.default_rng((2, 0)), SIZE, MAX_DISP, layout="driving", see_through_p=1.0)
+    np.testing.assert_array_equal(item["left"], expected["left"])
+
+
+def test_synth_command_writes_see_through_streets(tmp_path):
+    out = tmp_path / "streets"
+    args = ["synth", "--out", str(out), "--n", "1", "--size", "96x320", "--seed", "4", "--layout", "driving",
+            "--see-through", "1", "--no-photometric"]
+    assert main(args) == 0
+    expected = generate_pair(np.random.default_rng((4, 0)), SIZE, MAX_DISP, layout="driving", see_through_p=1.0,
+                             photometric=False)
+    np.testing.assert_array_equal(read_pfm(out / "disp" / "000000.pfm"), expected["disparity"])

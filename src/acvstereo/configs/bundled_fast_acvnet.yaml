@@ -10,7 +10,10 @@
 # 256x512 crops (up from 256x384) to hold KITTI's wide disparity range. From step 3,000 (tenth
 # session), with KITTI and Motorcycle flat for 1,500 steps at lr 6.25e-5: the one KITTI training frame
 # gets its own 5 % of the mix (taken from the real 55 %; before, it was ~1 % of the samples), and the
-# lr halves at steps 3,500, 4,000 and 4,500.
+# lr halves at steps 3,500, 4,000 and 4,500. From step ~3,400 the driving scenes' vehicles have
+# see-through windows (see_through_p 0.8): on the KITTI 2015 frames most of the bad-2 pixels were car
+# windows and roofs predicted at the background seen through the glass, where KITTI's ground truth
+# is the car's surface.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -58,7 +61,8 @@ train_data:
     weight: 0.25
     crop: [256, 512]
     camera_jitter: 0.5
-    options: {n: 100000, size: [320, 1024], max_disp: 192, seed: 1, generator: v2, layout: driving}
+    options: {n: 100000, size: [320, 1024], max_disp: 192, seed: 1, generator: v2, layout: driving,
+              see_through_p: 0.8}
 select: {metric: thres2, labels: [middlebury, eth3d, kitti]}
 val_data:
   - name: folder

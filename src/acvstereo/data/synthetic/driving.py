@@ -81,7 +81,7 @@ class Street:
 def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, float], painter: Painter,
                    coordinates: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]) -> Layer | None:
     """A layer whose texture is ``painter`` applied to the surface ``coordinates`` of each pixel of
-    the shape's bounding box. ``coordinates`` get the box's columns ``[1, W]`` and rows ``[H, 1]``,
+    the shape's bounding box (a fourth channel the painter returns is the layer's opacity). ``coordinates`` get the box's columns ``[1, W]`` and rows ``[H, 1]``,
     so a coordinate that varies along one image axis only stays a row or a column (far less work)."""
     grid = street.pixel_box(shape.bbox())
     if grid is None:
@@ -91,8 +91,13 @@ def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, floa
         u, v = coordinates(xs, ys)
     u, v = np.nan_to_num(u, posinf=1e6, neginf=-1e6), np.nan_to_num(v, posinf=1e6, neginf=-1e6)
     footprint = pixel_footprint(u, v)
-    image = np.broadcast_to(painter(u, v, footprint), (*footprint.shape, 3))
-    return Layer(shape, plane, image_texture(np.clip(image, 0, 1), xs[0, 0], ys[0, 0]))
+    painted = painter(u, v, footprint)
+    image = np.broadcast_to(painted[..., :3], (*footprint.shape, 3))
+    texture = image_texture(np.clip(image, 0, 1), xs[0, 0], ys[0, 0])
+    if painted.shape[-1] == 3:
+        return Layer(shape, plane, texture)
+    opacity = np.broadcast_to(painted[..., 3:], (*footprint.shape, 1))
+    return Layer(shape, plane, texture, opacity=image_texture(np.clip(opacity, 0, 1), xs[0, 0], ys[0, 0]))
 
 
 def vertical_face(street: Street, lateral: float, bottom: float, top: list[tuple[float, float]],
@@ -198,9 +203,13 @@ def _side(rng: np.random.Generator, street: Street, side: int, edge: float, far:
     return layers
 
 
-def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: float) -> list[Layer]:
+def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: float,
+            see_through_p: float = 0.0) -> list[Layer]:
     """A car, van or truck whose rear is at ``depth`` ahead and centred at ``lateral`` (metres): its
-    rear face and, where it shows, the side facing the camera's axis."""
+    rear face and, where it shows, the side facing the camera's axis. With probability
+    ``see_through_p`` its windows let 20–70 % of what is behind them through (the scene's layer
+    behind, at its own disparity; the ground truth stays the glass)."""
+    glass_opacity = float(rng.uniform(0.3, 0.8)) if see_through_p and rng.random() < see_through_p else None
     truck = rng.random() < 0.2
     width, height = rng.uniform(1.6, 2.0), (rng.uniform(2.5, 3.8) if truck else rng.uniform(1.4, 1.9))
     length = rng.uniform(6, 14) if truck else rng.uniform(3.8, 5.0)
@@ -215,7 +224,8 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
 
     def rear(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
         across, up = (u - lateral + width / 2) / width, (v - clearance) / (height - clearance)
-        return paint_vehicle(rng, across, up, fp / width, body, glass_from, inset / width + 0.05, lights=True)
+        return paint_vehicle(rng, across, up, fp / width, body, glass_from, inset / width + 0.05, lights=True,
+                             glass_opacity=glass_opacity)
 
     layers = [cross_polygon(street, depth, rear_outline, rear)]
     near_side = lateral - width / 2 if lateral > 0 else lateral + width / 2
@@ -226,7 +236,8 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
 
         def side(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
             across, up = (u - depth) / length, (v - clearance) / (height - clearance)
-            return paint_vehicle(rng, across, up, fp / length, body, glass_from, 0.2, lights=False)
+            return paint_vehicle(rng, across, up, fp / length, body, glass_from, 0.2, lights=False,
+                                 glass_opacity=glass_opacity)
 
         layers.append(vertical_face(street, near_side, clearance, top, side))
     return [layer for layer in layers if layer is not None]
@@ -296,16 +307,18 @@ def random_street(rng: np.random.Generator, size: tuple[int, int], max_disp: flo
 
 def random_driving_scene(rng: np.random.Generator, size: tuple[int, int], max_disp: float = 192,
                          n_objects: tuple[int, int] = N_VEHICLES, n_thin: tuple[int, int] = N_POLES,
-                         low_texture_p: float | None = None) -> StereoScene:
+                         low_texture_p: float | None = None, see_through_p: float = 0.0) -> StereoScene:
     """A street of ``size`` (H, W): :func:`driving_scene` of a :func:`random_street` (``n_objects``
-    vehicles, ``n_thin`` poles; ``low_texture_p`` is a clutter option without effect here)."""
-    return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin)
+    vehicles, ``n_thin`` poles, ``see_through_p`` see :func:`vehicle`; ``low_texture_p`` is a clutter
+    option without effect here)."""
+    return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin, see_through_p)
 
 
 def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int, int] = N_VEHICLES,
-                  n_thin: tuple[int, int] = N_POLES) -> StereoScene:
+                  n_thin: tuple[int, int] = N_POLES, see_through_p: float = 0.0) -> StereoScene:
     """Sky, an optional skyline, the road with its lanes, both sides of the street (facades, fences,
-    hedges, parked cars, trees), vehicles in the lanes and poles with signs (module doc)."""
+    hedges, parked cars, trees), vehicles in the lanes and poles with signs (module doc); each vehicle's
+    windows see-through with probability ``see_through_p`` (:func:`vehicle`)."""
     sky_disparity = float(rng.uniform(street.low * 0.1, 0.6))
     sky_image = paint_sky(rng, street.height + 2, int(street.width + street.high + 4), street.horizon)
     layers = [Layer(Everywhere(), (0.0, 0.0, sky_disparity), image_texture(sky_image, -1.0, -1.0))]
@@ -320,12 +333,12 @@ def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int
     for side, edge in ((-1, edges[0]), (1, edges[1])):
         layers += _side(rng, street, side, edge, far)
         for _ in range(int(rng.integers(0, 6)) if rng.random() < 0.6 else 0):
-            layers += vehicle(rng, street, edge - side * rng.uniform(0.9, 1.2), _depth(rng, street, 0.8))
+            layers += vehicle(rng, street, edge - side * rng.uniform(0.9, 1.2), _depth(rng, street, 0.8), see_through_p)
         for _ in range(int(rng.integers(0, 5)) if rng.random() < 0.5 else 0):
             layers += tree(rng, street, edge + side * rng.uniform(0.5, 2.0), _depth(rng, street, 0.9))
     for _ in range(int(rng.integers(n_objects[0], n_objects[1] + 1))):
         lane = edges[0] + lane_width * (int(rng.integers(lanes)) + 0.5 + rng.uniform(-0.15, 0.15))
-        layers += vehicle(rng, street, lane, _depth(rng, street, 0.7))
+        layers += vehicle(rng, street, lane, _depth(rng, street, 0.7), see_through_p)
     for _ in range(int(rng.integers(n_thin[0], n_thin[1] + 1))):
         side = rng.choice([-1, 1])
         edge = edges[0] if side < 0 else edges[1]

@@ -7,6 +7,11 @@ linear in ``x`` when ``p = 0`` and quadratic otherwise, solved exactly on the br
 therefore sample the very same surface function, so the right image sampled at ``x − d`` reproduces
 the left image wherever the point is visible. The nearest layer (largest disparity) wins; a left
 pixel is occluded when ``x − d`` leaves the right frame or another layer is in front there.
+
+A layer may be translucent where it has an ``opacity`` below 1 (a vehicle's windows): its colour
+there is blended over the colour of the nearest surface behind it along the same ray of that view,
+which is at another disparity, so the two views disagree there. The ground truth stays the
+translucent surface, as KITTI's does on the glass of its cars.
 """
 from __future__ import annotations
 
@@ -32,12 +37,14 @@ def _range_of_quadratic(linear: float, square: float, low: float, high: float) -
 @dataclass(frozen=True)
 class Layer:
     """A surface: its outline (left frame), disparity plane ``(a, b, c)``, optional curvature
-    ``(p, e)`` (the ``x²`` and ``y²`` coefficients) and texture."""
+    ``(p, e)`` (the ``x²`` and ``y²`` coefficients), texture and optional opacity (a one-channel
+    texture in [0, 1]; None: opaque everywhere)."""
 
     shape: Shape
     plane: tuple[float, float, float]
     texture: Texture
     curvature: tuple[float, float] = (0.0, 0.0)
+    opacity: Texture | None = None
 
     def disparity(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``a·x + b·y + c (+ p·x² + e·y²)`` at left-frame points."""
@@ -124,25 +131,30 @@ class StereoScene:
         layer index and left-frame x of the surface point, each ``[N]`` (z-buffer by disparity, ties
         to the lower layer index)."""
         x, y = np.ravel(np.asarray(x, np.float64)), np.ravel(np.asarray(y, np.float64))
+        return self._surface_at(view, x, y, self._depth_order)
+
+    def _surface_at(self, view: str, x: np.ndarray, y: np.ndarray, layers: tuple[int, ...]) -> Front:
+        """:meth:`visible_surface` of flat points, seeing only the background and ``layers``."""
         # Sorted by y, the points form rows (of one point each) that a layer's bounding box cuts to a band.
         order = None if np.all(y[1:] >= y[:-1]) else np.argsort(y, kind="stable")
         if order is None:
-            return tuple(values.ravel() for values in self._resolve(view, x[:, None], y, None))
+            return tuple(values.ravel() for values in self._resolve(view, x[:, None], y, None, layers))
         unsorted = tuple(np.empty_like(x, dtype=dtype) for dtype in (np.float64, np.int64, np.float64))
-        for target, values in zip(unsorted, self._resolve(view, x[order, None], y[order], None)):
+        for target, values in zip(unsorted, self._resolve(view, x[order, None], y[order], None, layers)):
             target[order] = values.ravel()
         return unsorted
 
-    def _resolve(self, view: str, x: np.ndarray, row_y: np.ndarray, offsets: tuple[float, float] | None) -> Front:
-        """The z-buffer of ``view`` at points ``x`` ``[R, C]`` in rows of sorted ``row_y`` ``[R]``;
-        ``offsets``: see :meth:`_zbuffer`."""
+    def _resolve(self, view: str, x: np.ndarray, row_y: np.ndarray, offsets: tuple[float, float] | None,
+                 layers: tuple[int, ...] | None = None) -> Front:
+        """The z-buffer of ``view`` at points ``x`` ``[R, C]`` in rows of sorted ``row_y`` ``[R]``
+        over the background and ``layers`` (None: every layer); ``offsets``: see :meth:`_zbuffer`."""
         if view not in VIEWS:
             raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
         background, y = self.layers[0], row_y[:, None]
         # Writable copies: _zbuffer updates them in place.
         surface_x = np.array(np.broadcast_to(background.surface_x(view, x, y), x.shape), np.float64, order="C")
         front = (np.ascontiguousarray(background.disparity(surface_x, y)), np.zeros(x.shape, np.int64), surface_x)
-        self._zbuffer(view, x, row_y, offsets, front, self._depth_order)
+        self._zbuffer(view, x, row_y, offsets, front, self._depth_order if layers is None else layers)
         return front
 
     def _zbuffer(self, view: str, x: np.ndarray, row_y: np.ndarray, offsets: tuple[float, float] | None,
@@ -195,11 +207,34 @@ class StereoScene:
             channel[order] = plane
         return color
 
+    def _shade(self, view: str, x: np.ndarray, y: np.ndarray, layer_index: np.ndarray,
+               surface_x: np.ndarray) -> np.ndarray:
+        """Colours ``[N, 3]`` that ``view`` sees at flat points ``(x, y)`` whose nearest surfaces are
+        ``layer_index`` at ``surface_x``: their texture, blended over the surface behind where a
+        translucent layer is in front."""
+        color = self._colors(layer_index, surface_x, y)
+        for index in self._translucent:
+            points = np.flatnonzero(layer_index == index)
+            opacity = self.layers[index].opacity.sample_planes(surface_x[points], y[points])[0]
+            seen_through = opacity < 1
+            points, opacity = points[seen_through], opacity[seen_through, None]
+            if not points.size:
+                continue
+            others = tuple(i for i in self._depth_order if i != index)
+            _, behind, behind_x = self._surface_at(view, x[points], y[points], others)
+            color[points] = opacity * color[points] + (1 - opacity) * self._colors(behind, behind_x, y[points])
+        return color
+
+    @cached_property
+    def _translucent(self) -> tuple[int, ...]:
+        return tuple(i for i, layer in enumerate(self.layers) if layer.opacity is not None)
+
     def sample(self, view: str, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Colour ``[N, 3]``, disparity ``[N]`` and layer index ``[N]`` of ``view`` at any real
         coordinates: the continuous image, which :meth:`render` samples at pixel centres."""
+        x, y = np.ravel(np.asarray(x, np.float64)), np.ravel(np.asarray(y, np.float64))
         disparity, layer_index, surface_x = self.visible_surface(view, x, y)
-        return self._colors(layer_index, surface_x, np.ravel(np.asarray(y, np.float64))), disparity, layer_index
+        return self._shade(view, x, y, layer_index, surface_x), disparity, layer_index
 
     def pixel_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """x and y of every pixel centre, each ``[H, W]`` float64 (read-only views)."""
@@ -209,7 +244,7 @@ class StereoScene:
         """Image ``[H, W, 3]`` float32, disparity ``[H, W]`` and layer index ``[H, W]`` of ``view``."""
         xs, ys = self.pixel_grid()
         disparity, layer, surface_x = self._resolve(view, xs, ys[:, 0], (0.0, 0.0))
-        color = self._colors(layer.ravel(), surface_x.ravel(), ys.ravel())
+        color = self._shade(view, xs.ravel(), ys.ravel(), layer.ravel(), surface_x.ravel())
         return color.reshape(self.height, self.width, 3), disparity, layer
 
     def occlusion(self, disparity: np.ndarray, layer: np.ndarray) -> np.ndarray:

@@ -201,10 +201,12 @@ def paint_fence(rng: np.random.Generator, along: np.ndarray, up: np.ndarray, foo
 
 
 def paint_vehicle(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, footprint: np.ndarray,
-                  body: np.ndarray, glass_from: float, glass_inset: float, lights: bool) -> np.ndarray:
+                  body: np.ndarray, glass_from: float, glass_inset: float, lights: bool,
+                  glass_opacity: float | None = None) -> np.ndarray:
     """A vehicle's rear or side: ``body`` colour with a glossy gradient, dark reflective glass above
     height ``glass_from`` (``up`` in [0, 1] over the face, ``across`` in [0, 1]), inset by
-    ``glass_inset``; ``lights``: tail lights and a number plate (rear faces)."""
+    ``glass_inset``; ``lights``: tail lights and a number plate (rear faces). With
+    ``glass_opacity`` the result has a fourth channel, the opacity: that value on the glass, 1 elsewhere."""
     gloss = 0.7 + 0.35 * up + 0.2 * octave_noise(rng, across * 20, up * 20, footprint * 20, cell=2.0, octaves=5)
     image = colorize(gloss, body)
     glass = (up > glass_from) & (up < 0.95) & (np.abs(across - 0.5) < 0.5 - glass_inset)
@@ -217,4 +219,7 @@ def paint_vehicle(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, 
         image = blend(image, np.array([0.7, 0.05, 0.05], np.float32), lamp.astype(np.float32))
         plate = (np.abs(across - 0.5) < 0.12) & (np.abs(up - 0.3) < 0.06)
         image = blend(image, np.array([0.9, 0.9, 0.85], np.float32), plate.astype(np.float32))
-    return image
+    if glass_opacity is None:
+        return image
+    opacity = np.where(glass, np.float32(glass_opacity), np.float32(1.0))
+    return np.concatenate([image, np.broadcast_to(opacity, image.shape[:-1])[..., None]], axis=-1)
