@@ -79,8 +79,10 @@ def test_training_data_mix_is_described_by_share_and_source():
     assert describe_training_data(mix) == "65 % folder ../shared/data/real_train, 35 % synthetic (generator v2)"
     streets = [{"name": "synthetic", "weight": 1.0, "options": {"generator": "v2", "layout": "driving"}}]
     assert describe_training_data(streets) == "100 % synthetic (generator v2, driving layout)"
-    glass = [{"name": "synthetic", "weight": 1.0, "options": {"generator": "v2", "layout": "driving", "see_through_p": 0.8}}]
-    assert describe_training_data(glass) == "100 % synthetic (generator v2, driving layout, see-through windows p=0.8)"
+    glass = [{"name": "synthetic", "weight": 1.0,
+              "options": {"generator": "v2", "layout": "driving", "see_through_p": 0.8}}]
+    assert describe_training_data(glass) == \
+        "100 % synthetic (generator v2, driving layout, see-through windows p=0.8)"
     assert describe_training_data([{"name": "synthetic", "weight": None, "options": {}}]) == \
         "100 % synthetic (generator v1)"
     one_frame = [{"name": "folder", "root": "real", "weight": 0.95, "options": {"exclude": ["a"]}},

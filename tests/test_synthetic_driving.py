@@ -127,7 +127,8 @@ def test_layout_is_selectable_and_validated(tmp_path):
 def _see_through_scene(seed: int):
     rng = np.random.default_rng(seed)
     scene = driving_scene(rng, random_street(rng, SIZE, MAX_DISP), n_objects=(4, 6), see_through_p=1.0)
-    opaque = dataclasses.replace(scene, layers=tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers))
+    opaque_layers = tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers)
+    opaque = dataclasses.replace(scene, layers=opaque_layers)
     return scene, opaque
 
 

@@ -2,8 +2,9 @@
 
 A segment is a stretch of training on one kind of hardware in one precision. A run resumed on other
 machines has several (its ``metrics.jsonl`` gets an ``{"event": "start"}`` record at every start, with
-the data mix it trained on), and weights warm-started from other weights inherit those weights' segments. The whole history travels in
-the safetensors metadata under ``lineage`` (JSON), so a model card can say how every step was made.
+the data mix it trained on), and weights warm-started from other weights inherit those weights'
+segments. The whole history travels in the safetensors metadata under ``lineage`` (JSON), so a model
+card can say how every step was made.
 """
 from __future__ import annotations
 

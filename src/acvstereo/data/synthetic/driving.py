@@ -81,8 +81,9 @@ class Street:
 def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, float], painter: Painter,
                    coordinates: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]) -> Layer | None:
     """A layer whose texture is ``painter`` applied to the surface ``coordinates`` of each pixel of
-    the shape's bounding box (a fourth channel the painter returns is the layer's opacity). ``coordinates`` get the box's columns ``[1, W]`` and rows ``[H, 1]``,
-    so a coordinate that varies along one image axis only stays a row or a column (far less work)."""
+    the shape's bounding box (a fourth channel the painter returns is the layer's opacity).
+    ``coordinates`` get the box's columns ``[1, W]`` and rows ``[H, 1]``, so a coordinate that varies
+    along one image axis only stays a row or a column (far less work)."""
     grid = street.pixel_box(shape.bbox())
     if grid is None:
         return None
@@ -333,7 +334,8 @@ def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int
     for side, edge in ((-1, edges[0]), (1, edges[1])):
         layers += _side(rng, street, side, edge, far)
         for _ in range(int(rng.integers(0, 6)) if rng.random() < 0.6 else 0):
-            layers += vehicle(rng, street, edge - side * rng.uniform(0.9, 1.2), _depth(rng, street, 0.8), see_through_p)
+            lateral = edge - side * rng.uniform(0.9, 1.2)
+            layers += vehicle(rng, street, lateral, _depth(rng, street, 0.8), see_through_p)
         for _ in range(int(rng.integers(0, 5)) if rng.random() < 0.5 else 0):
             layers += tree(rng, street, edge + side * rng.uniform(0.5, 2.0), _depth(rng, street, 0.9))
     for _ in range(int(rng.integers(n_objects[0], n_objects[1] + 1))):
