@@ -218,27 +218,28 @@ def card_curve(card: str) -> dict[int, dict[str, dict]]:
     return points
 
 
-def previous_export(model: str, inherited: list[Segment]) -> tuple[int, str] | None:
-    """(run step, data mix) of the committed weights where they were exported from the same run
-    (their lineage extends the lineage the run inherited), else None."""
+def previous_export(model: str, inherited: list[Segment]) -> list[tuple[int, str]]:
+    """Where the committed weights were exported from the same run (their lineage extends the
+    lineage the run inherited): the run step at which each of their segments of this run ends, with
+    its data mix, in order; else empty."""
     path = WEIGHTS_DIR / f"{model}.safetensors"
-    metadata = weights_metadata(path) if path.is_file() else {}
-    lineage = lineage_from_metadata(metadata) or []
-    if len(lineage) <= len(inherited) or lineage[:len(inherited)] != inherited:
-        return None
-    return int(metadata["steps"]), lineage[-1].data
+    lineage = (lineage_from_metadata(weights_metadata(path)) or []) if path.is_file() else []
+    if lineage[:len(inherited)] != inherited:
+        return []
+    ends = np.cumsum([segment.steps for segment in lineage[len(inherited):]], dtype=int)
+    return [(int(end), segment.data) for end, segment in zip(ends, lineage[len(inherited):])]
 
 
-def label_unrecorded_starts(records: list[dict], exported: tuple[int, str] | None, current: str) -> list[dict]:
+def label_unrecorded_starts(records: list[dict], exported: list[tuple[int, str]], current: str) -> list[dict]:
     """The run's records, each start logged without its data mix (before start records carried one)
-    given one: the mix the last export of this run described for starts before the step it was
-    exported at (``exported``: that step and mix), the run's own config for later starts, so that a
-    recipe changed between working periods is told apart."""
+    given one: the mix the last export of this run described for the segment the start's step falls
+    in (``exported``: :func:`previous_export`), the run's own config (``current``) after them, so that
+    a recipe changed between working periods is told apart."""
     labelled = []
     for record in records:
         if record.get("event") == "start" and "data" not in record:
-            before_export = exported is not None and record["step"] < exported[0]
-            record = {**record, "data": exported[1] if before_export else current}
+            described = [data for end, data in exported if record["step"] < end]
+            record = {**record, "data": described[0] if described else current}
         labelled.append(record)
     return labelled
 
@@ -283,8 +284,9 @@ def main() -> None:
     offset = sum(segment.steps for segment in lineage)
     records = read_run_records(args.run)
     current_data = describe_training_data(config["train_data"])
-    records = label_unrecorded_starts(records, previous_export(model_name, lineage),
-                                      args.unrecorded_data or current_data)
+    # Only a warm-started run can have been exported before (from scratch, the committed weights are another run's).
+    exported = previous_export(model_name, lineage) if inherited is not None else []
+    records = label_unrecorded_starts(records, exported, args.unrecorded_data or current_data)
     lineage += run_segments(records, steps, RUN_STAGE, current_data,
                             unknown_hardware=args.hardware or describe_hardware("cpu"))
     points = {**inherited_curve(inherited, model_name), **curve(latest_records(records), offset, steps)}

@@ -53,23 +53,26 @@ def test_latest_records_keep_the_last_record_of_a_redone_step_and_curve_offsets_
     assert export.curve(latest, offset=1000, last_step=400) == {1250: {"val": {"epe": 1.5, "thres2": 15.0}}}
 
 
-def test_starts_without_a_data_mix_take_the_last_exports_mix_before_its_step_and_the_config_after(export):
-    records = [{"event": "start", "step": 0}, {"kind": "train", "step": 10},
-               {"event": "start", "step": 3000}, {"event": "start", "step": 3100, "data": "logged mix"}]
-    labelled = export.label_unrecorded_starts(records, (3000, "old mix"), "config mix")
-    assert [r.get("data") for r in labelled] == ["old mix", None, "config mix", "logged mix"]
+def test_starts_without_a_data_mix_take_the_mix_the_last_export_gave_their_step_and_the_config_after(export):
+    records = [{"event": "start", "step": 0}, {"kind": "train", "step": 10}, {"event": "start", "step": 2250},
+               {"event": "start", "step": 3000}, {"event": "start", "step": 3250},
+               {"event": "start", "step": 3300, "data": "logged mix"}]
+    exported = [(3000, "old mix"), (3250, "kitti mix")]   # the run's segments of the committed weights
+    labelled = export.label_unrecorded_starts(records, exported, "config mix")
+    assert [r.get("data") for r in labelled] == ["old mix", None, "old mix", "kitti mix", "config mix", "logged mix"]
     assert "data" not in records[0]  # the run's records are not changed
-    assert [r.get("data") for r in export.label_unrecorded_starts(records, None, "config mix")] == \
-        ["config mix", None, "config mix", "logged mix"]
+    assert [r.get("data") for r in export.label_unrecorded_starts(records, [], "config mix")] == \
+        ["config mix", None, "config mix", "config mix", "config mix", "logged mix"]
 
 
 def test_previous_export_is_the_committed_weights_only_where_they_came_from_this_run(export, tmp_path):
     from safetensors.torch import save_file
 
     inherited = [segment(700, "synthetic"), segment(4750, "real")]
-    assert export.previous_export("fast_acvnet", inherited) is None  # nothing committed
-    committed = {"steps": "3000", "lineage": lineage_to_metadata([*inherited, segment(3000, "v3 mix")])}
+    assert export.previous_export("fast_acvnet", inherited) == []  # nothing committed
+    run = [segment(3000, "v3 mix"), segment(250, "kitti mix")]
+    committed = {"steps": "3250", "lineage": lineage_to_metadata([*inherited, *run])}
     save_file({"w": torch.zeros(1)}, str(tmp_path / "fast_acvnet.safetensors"), metadata=committed)
-    assert export.previous_export("fast_acvnet", inherited) == (3000, "v3 mix")
-    assert export.previous_export("fast_acvnet", [segment(700, "another start")]) is None
-    assert export.previous_export("fast_acvnet", [*inherited, segment(3000, "v3 mix")]) is None
+    assert export.previous_export("fast_acvnet", inherited) == [(3000, "v3 mix"), (3250, "kitti mix")]
+    assert export.previous_export("fast_acvnet", [segment(700, "another start")]) == []
+    assert export.previous_export("fast_acvnet", [*inherited, *run]) == []

@@ -31,6 +31,14 @@ def test_a_resume_on_other_hardware_is_a_new_segment_and_redone_steps_count_once
     assert intel.stage == amd.stage == "fine-tuning" and intel.data == "mix"
 
 
+def test_a_resume_from_an_earlier_checkpoint_supersedes_every_later_step():
+    records = [start(0, 0, INTEL), *steps(10, 10, 120), start(2000, 100, INTEL), *steps(2010, 110, 150),
+               {**start(3000, 50, INTEL), "data": "other mix"}, *steps(3010, 60, 200)]   # back to step 50
+    first, last = run_segments(records, last_step=200, stage="s", data="mix")
+    assert (first.steps, first.data, last.steps, last.data) == (50, "mix", 150, "other mix")
+    assert first.hours == pytest.approx(410 / 3600)                  # steps 10-50 of the first start only
+
+
 def test_segments_stop_at_the_exported_step_and_pauses_do_not_count():
     records = [start(0, 0, INTEL), *steps(10, 10, 50), *steps(10_000, 60, 100)]   # a 2.7 h pause
     (segment,) = run_segments(records, last_step=80, stage="s", data="d")

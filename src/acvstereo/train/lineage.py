@@ -79,7 +79,8 @@ def run_segments(records: Sequence[Mapping[str, Any]], last_step: int, stage: st
     segments: list[Segment] = []
     for index, start in enumerate(starts):
         end_time = starts[index + 1]["time"] if index + 1 < len(starts) else float("inf")
-        kept_until = min(starts[index + 1]["step"] if index + 1 < len(starts) else last_step, last_step)
+        # A later resume from an earlier checkpoint supersedes this start's steps from its step on.
+        kept_until = min([later["step"] for later in starts[index + 1:]] + [last_step])
         steps = max(0, kept_until - start["step"])
         times = [start["time"]] + [r["time"] for r in trains
                                    if start["time"] <= r["time"] < end_time and r["step"] <= kept_until]
