@@ -14,6 +14,10 @@
 # see-through windows (see_through_p 0.8): on the KITTI 2015 frames most of the bad-2 pixels were car
 # windows and roofs predicted at the background seen through the glass, where KITTI's ground truth
 # is the car's surface.
+# Steps 3,250-4,750 with both changes: KITTI 8.68 -> 8.37 % but Middlebury 12.85 -> 13.44 %, selection
+# flat (best: step 3,250, exported). So the run continues from that best checkpoint with the KITTI
+# frame's own entry undone (back to 55 % real), see-through windows kept (tenth session, stated
+# before the restart): whether Middlebury holds tells which change cost it.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -34,7 +38,7 @@ init_checkpoint: bundled
 train_data:
   - name: folder
     root: ../shared/data/real_train
-    weight: 0.50
+    weight: 0.55
     scale: [0.8, 1.25]
     crop: [256, 512]
     pad_if_smaller: true
@@ -44,14 +48,6 @@ train_data:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
-  - name: folder
-    root: ../shared/data/real_train
-    weight: 0.05
-    scale: [0.8, 1.25]
-    crop: [256, 512]
-    pad_if_smaller: true
-    camera_jitter: 1.0
-    options: {names: [kitti15_000000]}
   - name: synthetic
     weight: 0.2
     crop: [256, 512]
