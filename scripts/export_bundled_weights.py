@@ -68,9 +68,6 @@ def parse_args() -> argparse.Namespace:
                         help="folder for the weights, card and curve (default: the package's; another one for a dry run)")
     parser.add_argument("--hardware", default="",
                         help="hardware of the run's starts logged without a 'start' record (default: this machine)")
-    parser.add_argument("--unrecorded-data", default="", metavar="MIX",
-                        help="data mix of the run's starts logged without one after its previous export "
-                             "(default: the run's config)")
     parser.add_argument("--peers", type=Path, metavar="FILE",
                         help="a scripts/compare_peers.py --json file whose PSMNet rows join the card's tables")
     parser.add_argument("--record-warm-start", metavar="MODEL",
@@ -226,8 +223,9 @@ def previous_export(model: str, inherited: list[Segment]) -> list[tuple[int, str
     lineage = (lineage_from_metadata(weights_metadata(path)) or []) if path.is_file() else []
     if lineage[:len(inherited)] != inherited:
         return []
-    ends = np.cumsum([segment.steps for segment in lineage[len(inherited):]], dtype=int)
-    return [(int(end), segment.data) for end, segment in zip(ends, lineage[len(inherited):])]
+    run = lineage[len(inherited):]
+    ends = np.cumsum([segment.steps for segment in run], dtype=int)
+    return [(int(end), segment.data) for end, segment in zip(ends, run)]
 
 
 def label_unrecorded_starts(records: list[dict], exported: list[tuple[int, str]], current: str) -> list[dict]:
@@ -286,7 +284,7 @@ def main() -> None:
     current_data = describe_training_data(config["train_data"])
     # Only a warm-started run can have been exported before (from scratch, the committed weights are another run's).
     exported = previous_export(model_name, lineage) if inherited is not None else []
-    records = label_unrecorded_starts(records, exported, args.unrecorded_data or current_data)
+    records = label_unrecorded_starts(records, exported, current_data)
     lineage += run_segments(records, steps, RUN_STAGE, current_data,
                             unknown_hardware=args.hardware or describe_hardware("cpu"))
     points = {**inherited_curve(inherited, model_name), **curve(latest_records(records), offset, steps)}
