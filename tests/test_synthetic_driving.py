@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from acvstereo.cli import main
 from acvstereo.data.synthetic import SyntheticStereo, generate_pair, random_scene
@@ -204,4 +205,77 @@ def test_synth_command_writes_see_through_streets(tmp_path):
     assert main(args) == 0
     expected = generate_pair(np.random.default_rng((4, 0)), SIZE, MAX_DISP, layout="driving", see_through_p=1.0,
                              photometric=False)
+    np.testing.assert_array_equal(read_pfm(out / "disp" / "000000.pfm"), expected["disparity"])
+
+
+def _reflective_scene(seed: int):
+    rng = np.random.default_rng(seed)
+    scene = driving_scene(rng, random_street(rng, SIZE, MAX_DISP), n_objects=(4, 6), reflection_p=1.0)
+    plain = dataclasses.replace(scene, layers=tuple(dataclasses.replace(layer, reflection=None) for layer in scene.layers))
+    return scene, plain
+
+
+@pytest.mark.parametrize("seed", SEE_THROUGH_SEEDS)
+def test_reflections_mix_in_a_mirror_image_at_its_own_disparity_and_keep_the_surface_as_ground_truth(seed):
+    scene, plain = _reflective_scene(seed)
+    assert scene._reflective and not scene._translucent, "every vehicle mirrors at reflection_p=1, none is see-through"
+    xs, ys = scene.pixel_grid()
+    for view in ("left", "right"):
+        image, disparity, layer_index = scene.render(view)
+        plain_image, plain_disparity, plain_index = plain.render(view)
+        np.testing.assert_array_equal(disparity, plain_disparity)  # the car's surface stays the ground truth
+        np.testing.assert_array_equal(layer_index, plain_index)
+        changed = np.abs(image - plain_image).max(axis=-1) > 1e-6
+        assert changed.any() and np.isin(layer_index[changed], scene._reflective).all()
+        # At a changed pixel: (1 - s) * the car's colour + s * the mirror image, which the right view
+        # sees at the mirror's own disparity (its left-frame x is the right pixel's x plus it).
+        rows, cols = np.nonzero(changed)
+        for r, c in list(zip(rows, cols))[:: max(1, len(rows) // 40)]:
+            reflection = scene.layers[layer_index[r, c]].reflection
+            assert 0 <= reflection.disparity < disparity[r, c]
+            surface = scene.visible_surface(view, xs[r, c:c + 1], ys[r, c:c + 1])[2]
+            strength = reflection.strength.sample_planes(surface, ys[r, c:c + 1])[0, 0]
+            virtual_x = xs[r, c:c + 1] + (reflection.disparity if view == "right" else 0.0)
+            mirrored = reflection.image.sample(virtual_x, ys[r, c:c + 1])[0]
+            assert 0.05 - 1e-6 <= strength <= 0.6 + 1e-6
+            np.testing.assert_allclose(image[r, c], (1 - strength) * plain_image[r, c] + strength * mirrored, atol=1e-5)
+
+
+def test_reflections_are_the_only_inconsistency_between_the_views_and_spare_the_sills():
+    scene, plain = _reflective_scene(SEE_THROUGH_SEEDS[0])
+    left, disparity, layer_index = scene.render("left")
+    visible = ~scene.occlusion(disparity, layer_index)
+    xs, ys = scene.pixel_grid()
+    right = scene.sample("right", xs - disparity, ys)[0].reshape(left.shape)
+    mirrored = np.abs(left - plain.render("left")[0]).max(axis=-1) > 1e-6
+    mismatch = np.abs(right - left).max(axis=-1) > 1e-4
+    assert not (mismatch & visible & ~mirrored).any()
+    assert mismatch[visible & mirrored].mean() > 0.3  # the mirror image moves by its own disparity
+    on_vehicles = np.isin(layer_index, scene._reflective)
+    assert 0 < (on_vehicles & ~mirrored).sum() < on_vehicles.sum()  # the dark sills mirror nothing
+
+
+def test_reflections_are_a_validated_driving_option_off_by_default_and_combine_with_see_through():
+    rng = lambda: np.random.default_rng(5)  # noqa: E731
+    assert not random_scene(rng(), SIZE, MAX_DISP, layout="driving")._reflective
+    with pytest.raises(ValueError, match=r"reflection_p is an option of layout='driving' \(the glass and paint"):
+        random_scene(rng(), SIZE, MAX_DISP, reflection_p=0.5)
+    with pytest.raises(ValueError, match=r"reflection_p must be a probability in \[0, 1\]"):
+        random_scene(rng(), SIZE, MAX_DISP, layout="driving", reflection_p=-0.1)
+    both = random_scene(rng(), SIZE, MAX_DISP, layout="driving", see_through_p=1.0, reflection_p=1.0, n_objects=(3, 3))
+    assert both._translucent and set(both._translucent) <= set(both._reflective)
+    item = SyntheticStereo(1, SIZE, seed=2, max_disp=MAX_DISP, layout="driving", reflection_p=1.0).pair(0)
+    expected = generate_pair(np.random.default_rng((2, 0)), SIZE, MAX_DISP, layout="driving", reflection_p=1.0)
+    np.testing.assert_array_equal(item["left"], expected["left"])
+
+
+def test_synth_command_writes_reflective_streets(tmp_path):
+    out = tmp_path / "streets"
+    args = ["synth", "--out", str(out), "--n", "1", "--size", "96x320", "--seed", "4", "--layout", "driving",
+            "--reflections", "1", "--no-photometric"]
+    assert main(args) == 0
+    expected = generate_pair(np.random.default_rng((4, 0)), SIZE, MAX_DISP, layout="driving", reflection_p=1.0,
+                             photometric=False)
+    left = np.asarray(Image.open(out / "left" / "000000.png"), np.float32) / 255
+    np.testing.assert_allclose(left, expected["left"], atol=1 / 255 + 1e-6)
     np.testing.assert_array_equal(read_pfm(out / "disp" / "000000.pfm"), expected["disparity"])

@@ -41,6 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--see-through", type=float, default=0.0, metavar="P",
                         help="driving layout: the probability that a vehicle's windows show what is behind "
                              "them, as real car glass does; the ground truth stays the glass (default 0)")
+    parser.add_argument("--reflections", type=float, default=0.0, metavar="P",
+                        help="driving layout: the probability that a vehicle's glass and paint mirror the sky "
+                             "and tree crowns, at a smaller disparity than the car's own (default 0)")
     parser.add_argument("--no-photometric", action="store_true",
                         help="ideal cameras: no camera model (v2) or per-view jitter (v1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
@@ -74,13 +77,15 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--n must be at least 1, got {args.n}")
     if args.max_disp <= 0:
         raise InputError(f"--max-disp must be positive, got {args.max_disp}")
-    if not 0.0 <= args.see_through <= 1.0:
-        raise InputError(f"--see-through must be a probability in [0, 1], got {args.see_through}")
-    if args.see_through and args.layout != "driving":
-        raise InputError("--see-through is an option of --layout driving (the windows of its vehicles)")
+    for flag, value, what in (("--see-through", args.see_through, "the windows of its vehicles"),
+                              ("--reflections", args.reflections, "the glass and paint of its vehicles")):
+        if not 0.0 <= value <= 1.0:
+            raise InputError(f"{flag} must be a probability in [0, 1], got {value}")
+        if value and args.layout != "driving":
+            raise InputError(f"{flag} is an option of --layout driving ({what})")
     dataset = SyntheticStereo(args.n, parse_size(args.size), args.seed, args.max_disp,
                               photometric=not args.no_photometric, generator=args.generator,
-                              layout=args.layout, see_through_p=args.see_through)
+                              layout=args.layout, see_through_p=args.see_through, reflection_p=args.reflections)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")

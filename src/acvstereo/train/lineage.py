@@ -113,7 +113,8 @@ def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
             options = entry.get("options", {})
             layout = f", {options['layout']} layout" if options.get("layout", "clutter") != "clutter" else ""
             glass = f", see-through windows p={options['see_through_p']}" if options.get("see_through_p") else ""
-            what = f"synthetic (generator {options.get('generator', 'v1')}{layout}{glass})"
+            mirrors = f", reflective vehicles p={options['reflection_p']}" if options.get("reflection_p") else ""
+            what = f"synthetic (generator {options.get('generator', 'v1')}{layout}{glass}{mirrors})"
         else:
             what = f"{name} {entry['root']}" if entry.get("root") else name
             names = (entry.get("options") or {}).get("names")

@@ -17,16 +17,17 @@ metric coordinates (:mod:`.street_paint`), so markings and windows foreshorten a
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 from .layout_v1 import disparity_limits
-from .scene import Layer, StereoScene
+from .scene import Layer, Reflection, StereoScene
 from .shapes import Blob, Everywhere, Polygon, Shape
-from .street_paint import (image_texture, muted, octave_noise, paint_facade, paint_fence, paint_road,
-                           paint_sky, paint_vegetation, paint_vehicle, pixel_footprint, blend, colorize)
+from .texture import Texture
+from .street_paint import (image_texture, muted, octave_noise, paint_facade, paint_fence, paint_mirrored_world,
+                           paint_road, paint_sky, paint_vegetation, paint_vehicle, pixel_footprint, blend, colorize)
 
 BASELINE = 0.54  # m, KITTI's
 N_VEHICLES = (2, 10)
@@ -34,6 +35,24 @@ N_POLES = (3, 12)
 POLE_WIDTH_PX = (1.0, 8.0)
 
 Painter = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """How a vehicle mirrors the street: the reflectance of its glass and of its paint, how far
+    behind its faces the mirrored world appears (its disparity, a fraction of a face's smallest) and
+    the painter of that world in image pixels (columns ``[1, W]``, rows ``[H, 1]``)."""
+
+    reflectance: tuple[float, float]
+    disparity_fraction: float
+    world: Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def random_mirror(rng: np.random.Generator) -> Mirror:
+    """Glass mirroring 20–60 % and paint 5–30 % of a world at 0–60 % of the face's disparity (a
+    convex car body images the sky and the tree crowns above it just behind its surface)."""
+    reflectance = (float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.05, 0.3)))
+    return Mirror(reflectance, float(rng.uniform(0.0, 0.6)), lambda xs, ys: paint_mirrored_world(rng, xs, ys))
 
 
 @dataclass(frozen=True)
@@ -79,11 +98,13 @@ class Street:
 
 
 def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, float], painter: Painter,
-                   coordinates: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]) -> Layer | None:
+                   coordinates: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
+                   mirror: Mirror | None = None) -> Layer | None:
     """A layer whose texture is ``painter`` applied to the surface ``coordinates`` of each pixel of
-    the shape's bounding box (a fourth channel the painter returns is the layer's opacity).
-    ``coordinates`` get the box's columns ``[1, W]`` and rows ``[H, 1]``, so a coordinate that varies
-    along one image axis only stays a row or a column (far less work)."""
+    the shape's bounding box (a fourth channel the painter returns is the layer's opacity, a fifth
+    the strength of ``mirror``'s reflection there). ``coordinates`` get the box's columns ``[1, W]``
+    and rows ``[H, 1]``, so a coordinate that varies along one image axis only stays a row or a
+    column (far less work)."""
     grid = street.pixel_box(shape.bbox())
     if grid is None:
         return None
@@ -93,19 +114,28 @@ def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, floa
     u, v = np.nan_to_num(u, posinf=1e6, neginf=-1e6), np.nan_to_num(v, posinf=1e6, neginf=-1e6)
     footprint = pixel_footprint(u, v)
     painted = painter(u, v, footprint)
-    image = np.broadcast_to(painted[..., :3], (*footprint.shape, 3))
-    texture = image_texture(np.clip(image, 0, 1), xs[0, 0], ys[0, 0])
+
+    def glue(channels: np.ndarray) -> Texture:
+        return image_texture(np.clip(np.broadcast_to(channels, (*footprint.shape, channels.shape[-1])), 0, 1),
+                             xs[0, 0], ys[0, 0])
+
+    texture = glue(painted[..., :3])
     if painted.shape[-1] == 3:
         return Layer(shape, plane, texture)
-    opacity = np.broadcast_to(painted[..., 3:], (*footprint.shape, 1))
-    return Layer(shape, plane, texture, opacity=image_texture(np.clip(opacity, 0, 1), xs[0, 0], ys[0, 0]))
+    opacity = glue(painted[..., 3:4]) if mirror is None or np.any(painted[..., 3] < 1) else None
+    layer = Layer(shape, plane, texture, opacity=opacity)
+    if mirror is None:
+        return layer
+    mirrored_disparity = mirror.disparity_fraction * max(layer.disparity_range(shape.bbox())[0], 0.0)
+    return replace(layer, reflection=Reflection(glue(mirror.world(xs, ys)), glue(painted[..., 4:5]), mirrored_disparity))
 
 
 def vertical_face(street: Street, lateral: float, bottom: float, top: list[tuple[float, float]],
-                  painter: Painter) -> Layer | None:
+                  painter: Painter, mirror: Mirror | None = None) -> Layer | None:
     """A face along the road at ``lateral`` metres, from ``bottom`` metres above the ground up to
     the outline ``top`` (``(depth, height)`` points, ordered by depth); painted over (distance
-    ahead, height). None where it is nearer than the scene allows or invisible."""
+    ahead, height), mirroring as ``mirror`` says (:func:`_painted_layer`). None where it is nearer
+    than the scene allows or invisible."""
     top = [(depth, height) for depth, height in top if depth >= street.nearest()]
     # Right of the camera the face must turn less than 1 px of disparity per px (exact inverse mapping).
     if len(top) < 2 or 0 <= lateral <= 1.2 * BASELINE:
@@ -122,12 +152,13 @@ def vertical_face(street: Street, lateral: float, bottom: float, top: list[tuple
         depth = street.focal * lateral / (xs - street.cx)
         return depth, street.camera_height - (ys - street.horizon) * depth / street.focal
 
-    return _painted_layer(street, Polygon(outline), plane, painter, coordinates)
+    return _painted_layer(street, Polygon(outline), plane, painter, coordinates, mirror)
 
 
-def cross_face(street: Street, depth: float, shape: Shape, painter: Painter) -> Layer | None:
+def cross_face(street: Street, depth: float, shape: Shape, painter: Painter,
+               mirror: Mirror | None = None) -> Layer | None:
     """A face across the road at ``depth`` metres with ``shape`` in the left image, painted over
-    (lateral, height) metres. None where nearer than the scene allows."""
+    (lateral, height) metres, mirroring as ``mirror`` says. None where nearer than the scene allows."""
     if depth < street.nearest():
         return None
 
@@ -135,13 +166,14 @@ def cross_face(street: Street, depth: float, shape: Shape, painter: Painter) -> 
         lateral = (xs - street.cx) * depth / street.focal
         return lateral, street.camera_height - (ys - street.horizon) * depth / street.focal
 
-    return _painted_layer(street, shape, (0.0, 0.0, street.focal * BASELINE / depth), painter, coordinates)
+    return _painted_layer(street, shape, (0.0, 0.0, street.focal * BASELINE / depth), painter, coordinates, mirror)
 
 
-def cross_polygon(street: Street, depth: float, points: list[tuple[float, float]], painter: Painter) -> Layer | None:
+def cross_polygon(street: Street, depth: float, points: list[tuple[float, float]], painter: Painter,
+                  mirror: Mirror | None = None) -> Layer | None:
     """:func:`cross_face` with a polygon of ``(lateral, height)`` points in metres."""
     lateral, up = np.array(points, np.float64).T
-    return cross_face(street, depth, Polygon(street.project(lateral, up, depth)), painter)
+    return cross_face(street, depth, Polygon(street.project(lateral, up, depth)), painter, mirror)
 
 
 def _ground(rng: np.random.Generator, street: Street, sky_disparity: float, edges: tuple[float, float],
@@ -205,12 +237,15 @@ def _side(rng: np.random.Generator, street: Street, side: int, edge: float, far:
 
 
 def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: float,
-            see_through_p: float = 0.0) -> list[Layer]:
+            see_through_p: float = 0.0, reflection_p: float = 0.0) -> list[Layer]:
     """A car, van or truck whose rear is at ``depth`` ahead and centred at ``lateral`` (metres): its
     rear face and, where it shows, the side facing the camera's axis. With probability
     ``see_through_p`` its windows let 20–70 % of what is behind them through (the scene's layer
-    behind, at its own disparity; the ground truth stays the glass)."""
+    behind, at its own disparity; the ground truth stays the glass); with probability
+    ``reflection_p`` its glass and paint mirror a world behind them (:func:`random_mirror`)."""
     glass_opacity = float(rng.uniform(0.3, 0.8)) if see_through_p and rng.random() < see_through_p else None
+    mirror = random_mirror(rng) if reflection_p and rng.random() < reflection_p else None
+    reflectance = None if mirror is None else mirror.reflectance
     truck = rng.random() < 0.2
     width, height = rng.uniform(1.6, 2.0), (rng.uniform(2.5, 3.8) if truck else rng.uniform(1.4, 1.9))
     length = rng.uniform(6, 14) if truck else rng.uniform(3.8, 5.0)
@@ -226,9 +261,9 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
     def rear(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
         across, up = (u - lateral + width / 2) / width, (v - clearance) / (height - clearance)
         return paint_vehicle(rng, across, up, fp / width, body, glass_from, inset / width + 0.05, lights=True,
-                             glass_opacity=glass_opacity)
+                             glass_opacity=glass_opacity, reflectance=reflectance)
 
-    layers = [cross_polygon(street, depth, rear_outline, rear)]
+    layers = [cross_polygon(street, depth, rear_outline, rear, mirror)]
     near_side = lateral - width / 2 if lateral > 0 else lateral + width / 2
     if abs(lateral) > width / 2:
         cabin = [(depth, shoulder), (depth + 0.25 * length, height), (depth + 0.75 * length, height),
@@ -238,9 +273,9 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
         def side(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
             across, up = (u - depth) / length, (v - clearance) / (height - clearance)
             return paint_vehicle(rng, across, up, fp / length, body, glass_from, 0.2, lights=False,
-                                 glass_opacity=glass_opacity)
+                                 glass_opacity=glass_opacity, reflectance=reflectance)
 
-        layers.append(vertical_face(street, near_side, clearance, top, side))
+        layers.append(vertical_face(street, near_side, clearance, top, side, mirror))
     return [layer for layer in layers if layer is not None]
 
 
@@ -308,18 +343,21 @@ def random_street(rng: np.random.Generator, size: tuple[int, int], max_disp: flo
 
 def random_driving_scene(rng: np.random.Generator, size: tuple[int, int], max_disp: float = 192,
                          n_objects: tuple[int, int] = N_VEHICLES, n_thin: tuple[int, int] = N_POLES,
-                         low_texture_p: float | None = None, see_through_p: float = 0.0) -> StereoScene:
+                         low_texture_p: float | None = None, see_through_p: float = 0.0,
+                         reflection_p: float = 0.0) -> StereoScene:
     """A street of ``size`` (H, W): :func:`driving_scene` of a :func:`random_street` (``n_objects``
-    vehicles, ``n_thin`` poles, ``see_through_p`` see :func:`vehicle`; ``low_texture_p`` is a clutter
-    option without effect here)."""
-    return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin, see_through_p)
+    vehicles, ``n_thin`` poles, ``see_through_p`` and ``reflection_p`` see :func:`vehicle`;
+    ``low_texture_p`` is a clutter option without effect here)."""
+    return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin, see_through_p, reflection_p)
 
 
 def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int, int] = N_VEHICLES,
-                  n_thin: tuple[int, int] = N_POLES, see_through_p: float = 0.0) -> StereoScene:
+                  n_thin: tuple[int, int] = N_POLES, see_through_p: float = 0.0,
+                  reflection_p: float = 0.0) -> StereoScene:
     """Sky, an optional skyline, the road with its lanes, both sides of the street (facades, fences,
     hedges, parked cars, trees), vehicles in the lanes and poles with signs (module doc); each vehicle's
-    windows see-through with probability ``see_through_p`` (:func:`vehicle`)."""
+    windows see-through with probability ``see_through_p``, its glass and paint mirroring with
+    probability ``reflection_p`` (:func:`vehicle`)."""
     sky_disparity = float(rng.uniform(street.low * 0.1, 0.6))
     sky_image = paint_sky(rng, street.height + 2, int(street.width + street.high + 4), street.horizon)
     layers = [Layer(Everywhere(), (0.0, 0.0, sky_disparity), image_texture(sky_image, -1.0, -1.0))]
@@ -335,12 +373,12 @@ def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int
         layers += _side(rng, street, side, edge, far)
         for _ in range(int(rng.integers(0, 6)) if rng.random() < 0.6 else 0):
             lateral = edge - side * rng.uniform(0.9, 1.2)
-            layers += vehicle(rng, street, lateral, _depth(rng, street, 0.8), see_through_p)
+            layers += vehicle(rng, street, lateral, _depth(rng, street, 0.8), see_through_p, reflection_p)
         for _ in range(int(rng.integers(0, 5)) if rng.random() < 0.5 else 0):
             layers += tree(rng, street, edge + side * rng.uniform(0.5, 2.0), _depth(rng, street, 0.9))
     for _ in range(int(rng.integers(n_objects[0], n_objects[1] + 1))):
         lane = edges[0] + lane_width * (int(rng.integers(lanes)) + 0.5 + rng.uniform(-0.15, 0.15))
-        layers += vehicle(rng, street, lane, _depth(rng, street, 0.7), see_through_p)
+        layers += vehicle(rng, street, lane, _depth(rng, street, 0.7), see_through_p, reflection_p)
     for _ in range(int(rng.integers(n_thin[0], n_thin[1] + 1))):
         side = rng.choice([-1, 1])
         edge = edges[0] if side < 0 else edges[1]

@@ -47,6 +47,7 @@ def random_scene(
     generator: str = "v2",
     layout: str = "clutter",
     see_through_p: float = 0.0,
+    reflection_p: float = 0.0,
 ) -> StereoScene:
     """A random scene of ``size`` (H, W) with disparities below ``max_disp`` (and 0.6·W).
 
@@ -55,21 +56,24 @@ def random_scene(
     layout the vehicles (2, 10) and poles (3, 12)); ``low_texture_p`` see :func:`make_texture`.
     ``generator="v1"`` reproduces the original scenes. ``layout``: v2's ``"clutter"`` or
     ``"driving"`` (a street seen from a car, :mod:`.driving`). ``see_through_p`` (driving layout):
-    the probability that a vehicle's windows show what is behind them, as real car glass does.
+    the probability that a vehicle's windows show what is behind them, as real car glass does;
+    ``reflection_p`` (driving layout): that its glass and paint mirror a world behind them.
     """
     _check_generator(generator)
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     if generator == "v1" and layout != "clutter":
         raise ValueError("layout is an option of generator='v2' (v1 has only its original clutter)")
-    if not 0.0 <= see_through_p <= 1.0:
-        raise ValueError(f"see_through_p must be a probability in [0, 1], got {see_through_p!r}")
-    if see_through_p and layout != "driving":
-        raise ValueError("see_through_p is an option of layout='driving' (the windows of its vehicles)")
+    for name, value, what in (("see_through_p", see_through_p, "the windows of its vehicles"),
+                              ("reflection_p", reflection_p, "the glass and paint of its vehicles")):
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
+        if value and layout != "driving":
+            raise ValueError(f"{name} is an option of layout='driving' ({what})")
     counts = {key: value for key, value in (("n_objects", n_objects), ("n_thin", n_thin)) if value is not None}
     if layout == "driving":
         return random_driving_scene(rng, size, max_disp, low_texture_p=low_texture_p, see_through_p=see_through_p,
-                                    **counts)
+                                    reflection_p=reflection_p, **counts)
     make = random_scene_v1 if generator == "v1" else random_scene_v2
     return make(rng, size, max_disp, low_texture_p=low_texture_p, **counts)
 

@@ -11,7 +11,10 @@ pixel is occluded when ``x − d`` leaves the right frame or another layer is in
 A layer may be translucent where it has an ``opacity`` below 1 (a vehicle's windows): its colour
 there is blended over the colour of the nearest surface behind it along the same ray of that view,
 which is at another disparity, so the two views disagree there. The ground truth stays the
-translucent surface, as KITTI's does on the glass of its cars.
+translucent surface, as KITTI's does on the glass of its cars. A layer may also mirror its
+surroundings (a :class:`Reflection`: a car's glass and paint): an image of a virtual surface at a
+smaller disparity than the layer's is mixed into its colour, the same surface in both views, so the
+views agree on the mirror image's disparity, not the layer's; the ground truth stays the layer's.
 """
 from __future__ import annotations
 
@@ -35,16 +38,28 @@ def _range_of_quadratic(linear: float, square: float, low: float, high: float) -
 
 
 @dataclass(frozen=True)
+class Reflection:
+    """A mirror image on a layer: ``image``, an RGB texture of a fronto-parallel virtual surface at
+    ``disparity`` (in its own left-frame coordinates), mixed into the layer's colour by ``strength``,
+    a one-channel texture in [0, 1] over the layer's surface points."""
+
+    image: Texture
+    strength: Texture
+    disparity: float
+
+
+@dataclass(frozen=True)
 class Layer:
     """A surface: its outline (left frame), disparity plane ``(a, b, c)``, optional curvature
-    ``(p, e)`` (the ``x²`` and ``y²`` coefficients), texture and optional opacity (a one-channel
-    texture in [0, 1]; None: opaque everywhere)."""
+    ``(p, e)`` (the ``x²`` and ``y²`` coefficients), texture, optional opacity (a one-channel
+    texture in [0, 1]; None: opaque everywhere) and optional :class:`Reflection`."""
 
     shape: Shape
     plane: tuple[float, float, float]
     texture: Texture
     curvature: tuple[float, float] = (0.0, 0.0)
     opacity: Texture | None = None
+    reflection: Reflection | None = None
 
     def disparity(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``a·x + b·y + c (+ p·x² + e·y²)`` at left-frame points."""
@@ -211,23 +226,47 @@ class StereoScene:
                surface_x: np.ndarray) -> np.ndarray:
         """Colours ``[N, 3]`` that ``view`` sees at flat points ``(x, y)`` whose nearest surfaces are
         ``layer_index`` at ``surface_x``: their texture, blended over the surface behind where a
-        translucent layer is in front."""
+        translucent layer is in front, then mixed with the mirror images of reflective layers."""
         color = self._colors(layer_index, surface_x, y)
         for index in self._translucent:
-            points = np.flatnonzero(layer_index == index)
-            opacity = self.layers[index].opacity.sample_planes(surface_x[points], y[points])[0]
-            seen_through = opacity < 1
-            points, opacity = points[seen_through], opacity[seen_through, None]
-            if not points.size:
-                continue
-            others = tuple(i for i in self._depth_order if i != index)
-            _, behind, behind_x = self._surface_at(view, x[points], y[points], others)
-            color[points] = opacity * color[points] + (1 - opacity) * self._colors(behind, behind_x, y[points])
+            self._see_through(view, x, y, layer_index, surface_x, index, color)
+        for index in self._reflective:
+            self._mirror(view, x, y, layer_index, surface_x, index, color)
         return color
+
+    def _see_through(self, view: str, x: np.ndarray, y: np.ndarray, layer_index: np.ndarray,
+                     surface_x: np.ndarray, index: int, color: np.ndarray) -> None:
+        """Blend, in place, translucent layer ``index`` over what ``view`` sees behind it."""
+        points = np.flatnonzero(layer_index == index)
+        opacity = self.layers[index].opacity.sample_planes(surface_x[points], y[points])[0]
+        seen_through = opacity < 1
+        points, opacity = points[seen_through], opacity[seen_through, None]
+        if not points.size:
+            return
+        others = tuple(i for i in self._depth_order if i != index)
+        _, behind, behind_x = self._surface_at(view, x[points], y[points], others)
+        color[points] = opacity * color[points] + (1 - opacity) * self._colors(behind, behind_x, y[points])
+
+    def _mirror(self, view: str, x: np.ndarray, y: np.ndarray, layer_index: np.ndarray,
+                surface_x: np.ndarray, index: int, color: np.ndarray) -> None:
+        """Mix, in place, the mirror image of reflective layer ``index`` into its colour."""
+        reflection = self.layers[index].reflection
+        points = np.flatnonzero(layer_index == index)
+        strength = reflection.strength.sample_planes(surface_x[points], y[points])[0]
+        shown = strength > 0
+        points, strength = points[shown], strength[shown, None]
+        # The virtual point a right-view pixel sees lies its disparity further right in the left frame.
+        virtual_x = x[points] + reflection.disparity if view == "right" else x[points]
+        mirrored = reflection.image.sample_planes(virtual_x, y[points]).T
+        color[points] = (1 - strength) * color[points] + strength * mirrored
 
     @cached_property
     def _translucent(self) -> tuple[int, ...]:
         return tuple(i for i, layer in enumerate(self.layers) if layer.opacity is not None)
+
+    @cached_property
+    def _reflective(self) -> tuple[int, ...]:
+        return tuple(i for i, layer in enumerate(self.layers) if layer.reflection is not None)
 
     def sample(self, view: str, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Colour ``[N, 3]``, disparity ``[N]`` and layer index ``[N]`` of ``view`` at any real

@@ -202,24 +202,41 @@ def paint_fence(rng: np.random.Generator, along: np.ndarray, up: np.ndarray, foo
 
 def paint_vehicle(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, footprint: np.ndarray,
                   body: np.ndarray, glass_from: float, glass_inset: float, lights: bool,
-                  glass_opacity: float | None = None) -> np.ndarray:
+                  glass_opacity: float | None = None, reflectance: tuple[float, float] | None = None) -> np.ndarray:
     """A vehicle's rear or side: ``body`` colour with a glossy gradient, dark reflective glass above
     height ``glass_from`` (``up`` in [0, 1] over the face, ``across`` in [0, 1]), inset by
     ``glass_inset``; ``lights``: tail lights and a number plate (rear faces). With
-    ``glass_opacity`` the result has a fourth channel, the opacity: that value on the glass, 1 elsewhere."""
+    ``glass_opacity`` the result has a fourth channel, the opacity: that value on the glass, 1 elsewhere.
+    With ``reflectance`` (glass, paint) a fifth: how much of a mirror image each point shows, those
+    values on the glass and on the paint above the dark sills (the fourth then is 1 without ``glass_opacity``)."""
     gloss = 0.7 + 0.35 * up + 0.2 * octave_noise(rng, across * 20, up * 20, footprint * 20, cell=2.0, octaves=5)
     image = colorize(gloss, body)
     glass = (up > glass_from) & (up < 0.95) & (np.abs(across - 0.5) < 0.5 - glass_inset)
     reflection = 0.06 + 0.2 * np.clip(up - glass_from, 0, 1) + 0.08 * octave_noise(
         rng, across * 6, up * 6, footprint * 6, cell=2.0, octaves=2)
     image = blend(image, colorize(reflection, np.array([0.8, 0.85, 1.0], np.float32)), glass.astype(np.float32))
-    image = blend(image, np.array([0.05, 0.05, 0.05], np.float32), (up < 0.12).astype(np.float32) * 0.8)
+    sill = up < 0.12
+    image = blend(image, np.array([0.05, 0.05, 0.05], np.float32), sill.astype(np.float32) * 0.8)
     if lights:
         lamp = (np.abs(np.abs(across - 0.5) - 0.4) < 0.07) & (np.abs(up - 0.55) < 0.07)
         image = blend(image, np.array([0.7, 0.05, 0.05], np.float32), lamp.astype(np.float32))
         plate = (np.abs(across - 0.5) < 0.12) & (np.abs(up - 0.3) < 0.06)
         image = blend(image, np.array([0.9, 0.9, 0.85], np.float32), plate.astype(np.float32))
-    if glass_opacity is None:
+    if glass_opacity is None and reflectance is None:
         return image
-    opacity = np.where(glass, np.float32(glass_opacity), np.float32(1.0))
-    return np.concatenate([image, np.broadcast_to(opacity, image.shape[:-1])[..., None]], axis=-1)
+    extra = [np.where(glass, np.float32(1.0 if glass_opacity is None else glass_opacity), np.float32(1.0))]
+    if reflectance is not None:
+        extra.append(np.where(glass, np.float32(reflectance[0]), np.where(sill, np.float32(0.0), np.float32(reflectance[1]))))
+    return np.concatenate([image, *(np.broadcast_to(channel, image.shape[:-1])[..., None] for channel in extra)], axis=-1)
+
+
+def paint_mirrored_world(rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """What a car's glass and paint mirror, in image pixels (``xs`` ``[1, W]``, ``ys`` ``[H, 1]``): a
+    bright sky with the dark crowns of trees and roof lines against it, leaves within them."""
+    footprint = np.ones(np.broadcast_shapes(xs.shape, ys.shape), np.float32)
+    cell = rng.uniform(10, 60)
+    outline = octave_noise(rng, xs, ys * rng.uniform(1, 3), footprint, cell=cell, octaves=3)
+    cover = np.clip((outline - rng.uniform(0.35, 0.65)) * 10, 0, 1)
+    leaves = octave_noise(rng, xs, ys, footprint, cell=cell / 6, octaves=3)
+    sky = colorize(0.9 + 0.2 * outline, muted(rng, 0.6, 1.0, 0.15))
+    return blend(sky, colorize(0.4 + leaves, muted(rng, 0.03, 0.3, 0.4)), cover)
