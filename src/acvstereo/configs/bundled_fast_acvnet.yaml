@@ -18,6 +18,15 @@
 # flat (best: step 3,250, exported). So the run continues from that best checkpoint with the KITTI
 # frame's own entry undone (back to 55 % real), see-through windows kept (tenth session, stated
 # before the restart): whether Middlebury holds tells which change cost it.
+# Answer at step 3,750 (bad-2, Middlebury / ETH3D / KITTI): without the KITTI frame's entry 13.04 /
+# 6.07 / 8.79, with it (the earlier segment) 13.12 / 6.32 / 8.43: Middlebury drifts up from 12.85
+# either way, the entry is worth ~0.4 on KITTI. From step 3,750 (eleventh session, stated before the
+# restart): the entry comes back, and the driving scenes' vehicles also mirror the sky and tree
+# crowns (reflection_p 0.8: glass and paint show a mirror image at a smaller disparity than the car's,
+# ground truth the car's). On the KITTI 2015 validation frame the parked car's windscreen, bonnet and
+# roof mirror the trees above them and are matched at the mirror image's depth; 1,500 steps of
+# see-through windows moved that frame only from 11.0 to 10.5 %. The lr stays 3.125e-5 and halves
+# at steps 4,750 and 5,500 (epochs 19, 22), so this working period's export has had a decay.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -38,7 +47,7 @@ init_checkpoint: bundled
 train_data:
   - name: folder
     root: ../shared/data/real_train
-    weight: 0.55
+    weight: 0.50
     scale: [0.8, 1.25]
     crop: [256, 512]
     pad_if_smaller: true
@@ -48,6 +57,14 @@ train_data:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
+  - name: folder
+    root: ../shared/data/real_train
+    weight: 0.05
+    scale: [0.8, 1.25]
+    crop: [256, 512]
+    pad_if_smaller: true
+    camera_jitter: 1.0
+    options: {names: [kitti15_000000]}
   - name: synthetic
     weight: 0.2
     crop: [256, 512]
@@ -58,7 +75,7 @@ train_data:
     crop: [256, 512]
     camera_jitter: 0.5
     options: {n: 100000, size: [320, 1024], max_disp: 192, seed: 1, generator: v2, layout: driving,
-              see_through_p: 0.8}
+              see_through_p: 0.8, reflection_p: 0.8}
 select: {metric: thres2, labels: [middlebury, eth3d, kitti]}
 val_data:
   - name: folder
@@ -93,8 +110,9 @@ stages:
     # Halve the lr after 750, 1,000 and 1,250 steps: at 256x512 crops one 3-hour CPU working
     # period trains ~1,300 steps, so its export has had the decay.
     # Then at 3,500, 4,000 and 4,500 steps (epochs 14, 16, 18): KITTI and Motorcycle had been flat
-    # for 1,500 steps at 6.25e-5 (tenth session).
-    lr_milestones: [3, 4, 5, 14, 16, 18]
+    # for 1,500 steps at 6.25e-5 (tenth session). From step 3,750 (reflective vehicles) the lr stays
+    # 3.125e-5 until 4,750, then halves at 4,750 and 5,500 (eleventh session).
+    lr_milestones: [3, 4, 5, 14, 19, 22]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
 save_every_steps: 100
