@@ -173,41 +173,6 @@ class _Nowhere:
         return np.zeros(np.shape(x), bool)
 
 
-def test_see_through_windows_are_the_only_inconsistency_between_the_views():
-    scene, opaque = _see_through_scene(SEE_THROUGH_SEEDS[0])
-    left, disparity, layer_index = scene.render("left")
-    visible = ~scene.occlusion(disparity, layer_index)
-    xs, ys = scene.pixel_grid()
-    right = scene.sample("right", xs - disparity, ys)[0].reshape(left.shape)
-    glass = np.abs(left - opaque.render("left")[0]).max(axis=-1) > 1e-6
-    mismatch = np.abs(right - left).max(axis=-1) > 1e-4
-    assert not (mismatch & visible & ~glass).any()
-    assert mismatch[visible & glass].mean() > 0.3  # behind the glass the views see different things
-
-
-def test_see_through_is_a_validated_driving_option_and_off_by_default():
-    rng = lambda: np.random.default_rng(5)  # noqa: E731
-    assert not random_scene(rng(), SIZE, MAX_DISP, layout="driving")._translucent
-    assert random_scene(rng(), SIZE, MAX_DISP, layout="driving", see_through_p=1.0, n_objects=(3, 3))._translucent
-    with pytest.raises(ValueError, match="see_through_p is an option of layout='driving'"):
-        random_scene(rng(), SIZE, MAX_DISP, see_through_p=0.5)
-    with pytest.raises(ValueError, match=r"see_through_p must be a probability in \[0, 1\]"):
-        random_scene(rng(), SIZE, MAX_DISP, layout="driving", see_through_p=1.5)
-    item = SyntheticStereo(1, SIZE, seed=2, max_disp=MAX_DISP, layout="driving", see_through_p=1.0).pair(0)
-    expected = generate_pair(np.random.default_rng((2, 0)), SIZE, MAX_DISP, layout="driving", see_through_p=1.0)
-    np.testing.assert_array_equal(item["left"], expected["left"])
-
-
-def test_synth_command_writes_see_through_streets(tmp_path):
-    out = tmp_path / "streets"
-    args = ["synth", "--out", str(out), "--n", "1", "--size", "96x320", "--seed", "4", "--layout", "driving",
-            "--see-through", "1", "--no-photometric"]
-    assert main(args) == 0
-    expected = generate_pair(np.random.default_rng((4, 0)), SIZE, MAX_DISP, layout="driving", see_through_p=1.0,
-                             photometric=False)
-    np.testing.assert_array_equal(read_pfm(out / "disp" / "000000.pfm"), expected["disparity"])
-
-
 def _reflective_scene(seed: int):
     rng = np.random.default_rng(seed)
     scene = driving_scene(rng, random_street(rng, SIZE, MAX_DISP), n_objects=(4, 6), reflection_p=1.0)
@@ -241,41 +206,58 @@ def test_reflections_mix_in_a_mirror_image_at_its_own_disparity_and_keep_the_sur
             np.testing.assert_allclose(image[r, c], (1 - strength) * plain_image[r, c] + strength * mirrored, atol=1e-5)
 
 
-def test_reflections_are_the_only_inconsistency_between_the_views_and_spare_the_sills():
-    scene, plain = _reflective_scene(SEE_THROUGH_SEEDS[0])
+@pytest.mark.parametrize("scene_pair", [_see_through_scene, _reflective_scene], ids=["see-through", "reflections"])
+def test_the_vehicles_glass_and_mirrors_are_the_only_inconsistency_between_the_views(scene_pair):
+    scene, plain = scene_pair(SEE_THROUGH_SEEDS[0])
     left, disparity, layer_index = scene.render("left")
     visible = ~scene.occlusion(disparity, layer_index)
     xs, ys = scene.pixel_grid()
     right = scene.sample("right", xs - disparity, ys)[0].reshape(left.shape)
-    mirrored = np.abs(left - plain.render("left")[0]).max(axis=-1) > 1e-6
+    changed = np.abs(left - plain.render("left")[0]).max(axis=-1) > 1e-6
     mismatch = np.abs(right - left).max(axis=-1) > 1e-4
-    assert not (mismatch & visible & ~mirrored).any()
-    assert mismatch[visible & mirrored].mean() > 0.3  # the mirror image moves by its own disparity
+    assert not (mismatch & visible & ~changed).any()
+    # Behind glass the views see different surfaces; a mirror image moves by its own disparity.
+    assert mismatch[visible & changed].mean() > 0.3
+
+
+def test_reflections_spare_the_dark_sills():
+    scene, plain = _reflective_scene(SEE_THROUGH_SEEDS[0])
+    left, _, layer_index = scene.render("left")
+    mirrored = np.abs(left - plain.render("left")[0]).max(axis=-1) > 1e-6
     on_vehicles = np.isin(layer_index, scene._reflective)
-    assert 0 < (on_vehicles & ~mirrored).sum() < on_vehicles.sum()  # the dark sills mirror nothing
+    assert 0 < (on_vehicles & ~mirrored).sum() < on_vehicles.sum()
 
 
-def test_reflections_are_a_validated_driving_option_off_by_default_and_combine_with_see_through():
+def test_see_through_and_reflections_are_off_by_default_and_combine():
     rng = lambda: np.random.default_rng(5)  # noqa: E731
-    assert not random_scene(rng(), SIZE, MAX_DISP, layout="driving")._reflective
-    with pytest.raises(ValueError, match=r"reflection_p is an option of layout='driving' \(the glass and paint"):
-        random_scene(rng(), SIZE, MAX_DISP, reflection_p=0.5)
-    with pytest.raises(ValueError, match=r"reflection_p must be a probability in \[0, 1\]"):
-        random_scene(rng(), SIZE, MAX_DISP, layout="driving", reflection_p=-0.1)
+    plain = random_scene(rng(), SIZE, MAX_DISP, layout="driving")
+    assert not plain._translucent and not plain._reflective
     both = random_scene(rng(), SIZE, MAX_DISP, layout="driving", see_through_p=1.0, reflection_p=1.0, n_objects=(3, 3))
     assert both._translucent and set(both._translucent) <= set(both._reflective)
-    item = SyntheticStereo(1, SIZE, seed=2, max_disp=MAX_DISP, layout="driving", reflection_p=1.0).pair(0)
-    expected = generate_pair(np.random.default_rng((2, 0)), SIZE, MAX_DISP, layout="driving", reflection_p=1.0)
+
+
+@pytest.mark.parametrize("option, what", [("see_through_p", "the windows of its vehicles"),
+                                          ("reflection_p", "the glass and paint of its vehicles")])
+def test_vehicle_options_are_validated_probabilities_of_the_driving_layout(option, what):
+    rng = lambda: np.random.default_rng(5)  # noqa: E731
+    with pytest.raises(ValueError, match=rf"{option} is an option of layout='driving' \({what}\)"):
+        random_scene(rng(), SIZE, MAX_DISP, **{option: 0.5})
+    for bad in (1.5, -0.1):
+        with pytest.raises(ValueError, match=rf"{option} must be a probability in \[0, 1\]"):
+            random_scene(rng(), SIZE, MAX_DISP, layout="driving", **{option: bad})
+    item = SyntheticStereo(1, SIZE, seed=2, max_disp=MAX_DISP, layout="driving", **{option: 1.0}).pair(0)
+    expected = generate_pair(np.random.default_rng((2, 0)), SIZE, MAX_DISP, layout="driving", **{option: 1.0})
     np.testing.assert_array_equal(item["left"], expected["left"])
 
 
-def test_synth_command_writes_reflective_streets(tmp_path):
+@pytest.mark.parametrize("flag, option", [("--see-through", "see_through_p"), ("--reflections", "reflection_p")])
+def test_synth_command_writes_streets_with_vehicle_options(tmp_path, flag, option):
     out = tmp_path / "streets"
     args = ["synth", "--out", str(out), "--n", "1", "--size", "96x320", "--seed", "4", "--layout", "driving",
-            "--reflections", "1", "--no-photometric"]
+            flag, "1", "--no-photometric"]
     assert main(args) == 0
-    expected = generate_pair(np.random.default_rng((4, 0)), SIZE, MAX_DISP, layout="driving", reflection_p=1.0,
-                             photometric=False)
+    expected = generate_pair(np.random.default_rng((4, 0)), SIZE, MAX_DISP, layout="driving", photometric=False,
+                             **{option: 1.0})
     left = np.asarray(Image.open(out / "left" / "000000.png"), np.float32) / 255
     np.testing.assert_allclose(left, expected["left"], atol=1 / 255 + 1e-6)
     np.testing.assert_array_equal(read_pfm(out / "disp" / "000000.pfm"), expected["disparity"])
