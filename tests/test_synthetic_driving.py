@@ -9,7 +9,11 @@ from PIL import Image
 
 from acvstereo.cli import main
 from acvstereo.data.synthetic import SyntheticStereo, generate_pair, random_scene
-from acvstereo.data.synthetic.driving import BASELINE, POLE_WIDTH_PX, driving_scene, pole, random_street
+from acvstereo.data.synthetic.driving import (BASELINE, POLE_WIDTH_PX, _ground, driving_scene, pole, random_street,
+                                              vehicle)
+from acvstereo.data.synthetic.scene import Layer, StereoScene
+from acvstereo.data.synthetic.shapes import Everywhere
+from acvstereo.data.synthetic.street_paint import image_texture
 from acvstereo.io import read_pfm
 from synthetic_checks import consistent_fraction
 
@@ -134,7 +138,7 @@ def _see_through_scene(seed: int):
 
 
 # Seeds whose streets show vehicle windows in both views at SIZE.
-SEE_THROUGH_SEEDS = (0, 4, 5)
+SEE_THROUGH_SEEDS = (0, 5, 7)
 
 
 @pytest.mark.parametrize("seed", SEE_THROUGH_SEEDS)
@@ -202,7 +206,7 @@ def test_reflections_mix_in_a_mirror_image_at_its_own_disparity_and_keep_the_sur
             strength = reflection.strength.sample_planes(surface, ys[r, c:c + 1])[0, 0]
             virtual_x = xs[r, c:c + 1] + (reflection.disparity if view == "right" else 0.0)
             mirrored = reflection.image.sample(virtual_x, ys[r, c:c + 1])[0]
-            assert 0.05 - 1e-6 <= strength <= 0.6 + 1e-6
+            assert 0 < strength <= 0.6 + 1e-6  # bilinear between the sills (0) and the paint (>= 0.05)
             np.testing.assert_allclose(image[r, c], (1 - strength) * plain_image[r, c] + strength * mirrored, atol=1e-5)
 
 
@@ -261,3 +265,37 @@ def test_synth_command_writes_streets_with_vehicle_options(tmp_path, flag, optio
     left = np.asarray(Image.open(out / "left" / "000000.png"), np.float32) / 255
     np.testing.assert_allclose(left, expected["left"], atol=1 / 255 + 1e-6)
     np.testing.assert_array_equal(read_pfm(out / "disp" / "000000.pfm"), expected["disparity"])
+
+
+def _one_vehicle_street(seed: int, lateral: float):
+    """Sky, ground and one see-through vehicle at 30 px: (scene, indices of its body faces, of its inside)."""
+    rng = np.random.default_rng(seed)
+    street = random_street(rng, (160, 512), MAX_DISP)
+    sky = Layer(Everywhere(), (0.0, 0.0, 0.3), image_texture(np.full((4, 4, 3), 0.8, np.float32), 0.0, 0.0))
+    faces = vehicle(rng, street, lateral, street.depth_of(30.0), see_through_p=1.0)
+    scene = StereoScene((sky, _ground(rng, street, 0.3, (-6.0, 6.0), 3.2), *faces), street.height, street.width)
+    body = [2 + i for i, face in enumerate(faces) if face.opacity is not None]
+    return scene, body, [i for i in range(2, len(scene.layers)) if i not in body]
+
+
+@pytest.mark.parametrize("seed, lateral", [(1, -4.0), (2, 3.5), (3, -1.2)])
+def test_see_through_windows_show_the_vehicles_inside_just_behind_the_glass(seed, lateral):
+    scene, body, inside = _one_vehicle_street(seed, lateral)
+    assert len(body) == 2 and len(inside) == 2  # rear and side; a face across the car and its far side
+    opaque = dataclasses.replace(scene, layers=tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers))
+    disparity, layer_index = opaque.render("left")[1:]
+    body_pixels = np.isin(layer_index, body)
+    # Hidden behind the opaque body, but for the gap between the rear's and the side's cabin outlines.
+    assert np.isin(layer_index, inside).sum() < 0.05 * body_pixels.sum()
+    without_body = dataclasses.replace(scene, layers=tuple(
+        dataclasses.replace(layer, shape=_Nowhere()) if i in body else layer for i, layer in enumerate(scene.layers)))
+    xs, ys = scene.pixel_grid()
+    glass = body_pixels & (np.abs(scene.render("left")[0] - opaque.render("left")[0]).max(axis=-1) > 1e-6)
+    behind, behind_layer = without_body.visible_surface("left", xs[glass], ys[glass])[:2]
+    # A third or more of the rays through the glass meet the inside, within a third of the glass's
+    # disparity behind it; the rest meet the street, as through a real car's far windows.
+    seen_inside = np.isin(behind_layer, inside)
+    assert seen_inside.mean() > 0.25
+    offset = disparity[glass] - behind
+    assert 0 < offset[seen_inside].min() and offset[seen_inside].max() < 0.35 * 30
+    assert np.median(offset[seen_inside]) < np.median(offset[~seen_inside])

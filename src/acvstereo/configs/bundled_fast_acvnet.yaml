@@ -27,6 +27,14 @@
 # roof mirror the trees above them and are matched at the mirror image's depth; 1,500 steps of
 # see-through windows moved that frame only from 11.0 to 10.5 %. The lr stays 3.125e-5 and halves
 # at steps 4,750 and 5,500 (epochs 19, 22), so this working period's export has had a decay.
+# Result: worse everywhere, and more so with every validation (steps 4,000 / 4,250 / 4,500:
+# Middlebury 13.24 / 13.52 / 14.22, KITTI 8.94 / 8.99 / 9.36, Motorcycle 10.30 / 10.53 / 10.69, the
+# synthetic streets 16.9 / 18.1 / 18.9; ETH3D flat). And measured, the parked car's upper part is
+# predicted ~3 px too far (23-24 px against 26-27.5), the depth of its inside, not of the mirror image.
+# So from the best checkpoint (step 3,250; eleventh session, stated before the restart): no
+# reflections; the see-through windows now show the vehicle's inside (seat backs, dashboard, far
+# side) a few px behind the glass; the KITTI frame's entry kept; lr 6.25e-5 to 3,500, then 3.125e-5,
+# halving at 4,750 and 5,500.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -75,7 +83,7 @@ train_data:
     crop: [256, 512]
     camera_jitter: 0.5
     options: {n: 100000, size: [320, 1024], max_disp: 192, seed: 1, generator: v2, layout: driving,
-              see_through_p: 0.8, reflection_p: 0.8}
+              see_through_p: 0.8}
 select: {metric: thres2, labels: [middlebury, eth3d, kitti]}
 val_data:
   - name: folder
@@ -110,8 +118,8 @@ stages:
     # Halve the lr after 750, 1,000 and 1,250 steps: at 256x512 crops one 3-hour CPU working
     # period trains ~1,300 steps, so its export has had the decay.
     # Then at 3,500, 4,000 and 4,500 steps (epochs 14, 16, 18): KITTI and Motorcycle had been flat
-    # for 1,500 steps at 6.25e-5 (tenth session). From step 3,750 (reflective vehicles) the lr stays
-    # 3.125e-5 until 4,750, then halves at 4,750 and 5,500 (eleventh session).
+    # for 1,500 steps at 6.25e-5 (tenth session). Eleventh session: 3.125e-5 from step 3,500 until
+    # 4,750, then halving at 4,750 and 5,500.
     lr_milestones: [3, 4, 5, 14, 19, 22]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1

@@ -26,8 +26,8 @@ from .layout_v1 import disparity_limits
 from .scene import Layer, Reflection, StereoScene
 from .shapes import Blob, Everywhere, Polygon, Shape
 from .texture import Texture
-from .street_paint import (image_texture, muted, octave_noise, paint_facade, paint_fence, paint_mirrored_world,
-                           paint_road, paint_sky, paint_vegetation, paint_vehicle, pixel_footprint, blend, colorize)
+from .street_paint import (image_texture, muted, octave_noise, paint_facade, paint_fence, paint_interior,
+                           paint_mirrored_world, paint_road, paint_sky, paint_vegetation, paint_vehicle, pixel_footprint, blend, colorize)
 
 BASELINE = 0.54  # m, KITTI's
 N_VEHICLES = (2, 10)
@@ -241,8 +241,9 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
     """A car, van or truck whose rear is at ``depth`` ahead and centred at ``lateral`` (metres): its
     rear face and, where it shows, the side facing the camera's axis. With probability
     ``see_through_p`` its windows let 20–70 % of what is behind them through (the scene's layer
-    behind, at its own disparity; the ground truth stays the glass); with probability
-    ``reflection_p`` its glass and paint mirror a world behind them (:func:`random_mirror`)."""
+    behind, at its own disparity; the ground truth stays the glass), and behind them is its inside
+    (:func:`interior`); with probability ``reflection_p`` its glass and paint mirror a world behind
+    them (:func:`random_mirror`)."""
     glass_opacity = float(rng.uniform(0.3, 0.8)) if see_through_p and rng.random() < see_through_p else None
     mirror = random_mirror(rng) if reflection_p and rng.random() < reflection_p else None
     reflectance = None if mirror is None else mirror.reflectance
@@ -276,7 +277,32 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
                                  glass_opacity=glass_opacity, reflectance=reflectance)
 
         layers.append(vertical_face(street, near_side, clearance, top, side, mirror))
+    if glass_opacity is not None:
+        far_side = near_side + np.sign(lateral) * width if abs(lateral) > width / 2 else None
+        layers += interior(rng, street, (lateral - width / 2 + inset, lateral + width / 2 - inset), depth, length,
+                           (shoulder * 0.9, height * 0.97), far_side)
     return [layer for layer in layers if layer is not None]
+
+
+def interior(rng: np.random.Generator, street: Street, across: tuple[float, float], rear: float, length: float,
+             heights: tuple[float, float], far_side: float | None) -> list[Layer]:
+    """The inside of a vehicle whose rear is at ``rear`` metres ahead, as its see-through windows
+    show it (1–3 px behind the glass at KITTI's scale, not the street beyond): a face across the car
+    (seat backs, dashboard) at 45–75 % of its ``length`` between the lateral bounds ``across``, and
+    the far side's inner face at lateral ``far_side`` (None: not seen) along the cabin, both over the
+    window band ``heights`` (metres above the ground). Hidden behind the body wherever it is opaque."""
+    low, high = heights
+
+    def inside(u: np.ndarray, v: np.ndarray, fp: np.ndarray) -> np.ndarray:
+        return paint_interior(rng, u, (v - low) / (high - low), fp)
+
+    depth = rear + length * rng.uniform(0.45, 0.75)
+    layers = [cross_polygon(street, depth, [(across[0], low), (across[1], low), (across[1], high), (across[0], high)],
+                            inside)]
+    if far_side is not None:
+        cabin = [(rear + 0.25 * length, high), (rear + 0.75 * length, high)]
+        layers.append(vertical_face(street, far_side, low, cabin, inside))
+    return layers
 
 
 def _upright(lateral: float, width: float, height: float) -> list[tuple[float, float]]:

@@ -230,6 +230,17 @@ def paint_vehicle(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, 
     return np.concatenate([image, *(np.broadcast_to(channel, image.shape[:-1])[..., None] for channel in extra)], axis=-1)
 
 
+def paint_interior(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """A vehicle's inside seen through its windows (``across`` along the face, ``up`` in [0, 1]
+    from the sills to the roof, metres): dark seats and headrests, and above them the far windows,
+    a bright blur of the outside."""
+    upholstery = colorize(0.6 + 0.8 * octave_noise(rng, across, up, footprint, cell=rng.uniform(0.2, 0.6), octaves=3),
+                          muted(rng, 0.03, 0.2, 0.3))
+    outside = colorize(0.5 + octave_noise(rng, across, up, footprint, cell=rng.uniform(0.5, 2.0), octaves=2),
+                       muted(rng, 0.3, 0.8, 0.2))
+    return blend(upholstery, outside, np.clip((up - rng.uniform(0.45, 0.7)) * 8, 0, 1))
+
+
 def paint_mirrored_world(rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """What a car's glass and paint mirror, in image pixels (``xs`` ``[1, W]``, ``ys`` ``[H, 1]``): a
     bright sky with the dark crowns of trees and roof lines against it, leaves within them."""
