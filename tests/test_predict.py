@@ -88,6 +88,8 @@ def test_padding_is_zero_on_top_and_right_after_normalisation(echo):
     assert torch.all(padded[:, 15:, :65] != 0)
 
 
+# Random noise has no true disparity; what the weights make of it may come near the limit.
+@pytest.mark.filterwarnings("ignore::acvstereo.predict.DisparityRangeWarning")
 def test_real_model_odd_size_matches_manual_padding(matcher):
     left, right = random_rgb(17, 40, 1), random_rgb(17, 40, 2)  # padded to 32x48
     result = matcher.predict(left, right)
