@@ -180,7 +180,8 @@ class _Nowhere:
 def _reflective_scene(seed: int):
     rng = np.random.default_rng(seed)
     scene = driving_scene(rng, random_street(rng, SIZE, MAX_DISP), n_objects=(4, 6), reflection_p=1.0)
-    plain = dataclasses.replace(scene, layers=tuple(dataclasses.replace(layer, reflection=None) for layer in scene.layers))
+    plain_layers = tuple(dataclasses.replace(layer, reflection=None) for layer in scene.layers)
+    plain = dataclasses.replace(scene, layers=plain_layers)
     return scene, plain
 
 
@@ -282,7 +283,8 @@ def _one_vehicle_street(seed: int, lateral: float):
 def test_see_through_windows_show_the_vehicles_inside_just_behind_the_glass(seed, lateral):
     scene, body, inside = _one_vehicle_street(seed, lateral)
     assert len(body) == 2 and len(inside) == 2  # rear and side; a face across the car and its far side
-    opaque = dataclasses.replace(scene, layers=tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers))
+    opaque_layers = tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers)
+    opaque = dataclasses.replace(scene, layers=opaque_layers)
     disparity, layer_index = opaque.render("left")[1:]
     body_pixels = np.isin(layer_index, body)
     # Hidden behind the opaque body, but for the gap between the rear's and the side's cabin outlines.

@@ -25,9 +25,10 @@ import numpy as np
 from .layout_v1 import disparity_limits
 from .scene import Layer, Reflection, StereoScene
 from .shapes import Blob, Everywhere, Polygon, Shape
-from .texture import Texture
 from .street_paint import (image_texture, muted, octave_noise, paint_facade, paint_fence, paint_interior,
-                           paint_mirrored_world, paint_road, paint_sky, paint_vegetation, paint_vehicle, pixel_footprint, blend, colorize)
+                           paint_mirrored_world, paint_road, paint_sky, paint_vegetation, paint_vehicle,
+                           pixel_footprint, blend, colorize)
+from .texture import Texture
 
 BASELINE = 0.54  # m, KITTI's
 N_VEHICLES = (2, 10)
@@ -127,7 +128,8 @@ def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, floa
     if mirror is None:
         return layer
     mirrored_disparity = mirror.disparity_fraction * max(layer.disparity_range(shape.bbox())[0], 0.0)
-    return replace(layer, reflection=Reflection(glue(mirror.world(xs, ys)), glue(painted[..., 4:5]), mirrored_disparity))
+    reflection = Reflection(glue(mirror.world(xs, ys)), glue(painted[..., 4:5]), mirrored_disparity)
+    return replace(layer, reflection=reflection)
 
 
 def vertical_face(street: Street, lateral: float, bottom: float, top: list[tuple[float, float]],
@@ -287,7 +289,7 @@ def vehicle(rng: np.random.Generator, street: Street, lateral: float, depth: flo
 def interior(rng: np.random.Generator, street: Street, across: tuple[float, float], rear: float, length: float,
              heights: tuple[float, float], far_side: float | None) -> list[Layer]:
     """The inside of a vehicle whose rear is at ``rear`` metres ahead, as its see-through windows
-    show it (1–3 px behind the glass at KITTI's scale, not the street beyond): a face across the car
+    show it (a few px behind the glass, nearer than the street beyond): a face across the car
     (seat backs, dashboard) at 45–75 % of its ``length`` between the lateral bounds ``across``, and
     the far side's inner face at lateral ``far_side`` (None: not seen) along the cabin, both over the
     window band ``heights`` (metres above the ground). Hidden behind the body wherever it is opaque."""

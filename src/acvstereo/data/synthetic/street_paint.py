@@ -226,8 +226,10 @@ def paint_vehicle(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, 
         return image
     extra = [np.where(glass, np.float32(1.0 if glass_opacity is None else glass_opacity), np.float32(1.0))]
     if reflectance is not None:
-        extra.append(np.where(glass, np.float32(reflectance[0]), np.where(sill, np.float32(0.0), np.float32(reflectance[1]))))
-    return np.concatenate([image, *(np.broadcast_to(channel, image.shape[:-1])[..., None] for channel in extra)], axis=-1)
+        paint = np.where(sill, np.float32(0.0), np.float32(reflectance[1]))
+        extra.append(np.where(glass, np.float32(reflectance[0]), paint))
+    planes = (np.broadcast_to(channel, image.shape[:-1])[..., None] for channel in extra)
+    return np.concatenate([image, *planes], axis=-1)
 
 
 def paint_interior(rng: np.random.Generator, across: np.ndarray, up: np.ndarray, footprint: np.ndarray) -> np.ndarray:
