@@ -129,12 +129,15 @@ def test_layout_is_selectable_and_validated(tmp_path):
     np.testing.assert_array_equal(read_pfm(out / "disp" / "000001.pfm"), expected["disparity"])
 
 
+def _without(scene, **cleared):
+    """``scene`` with the given layer fields (``opacity=None``, ``reflection=None``) on every layer."""
+    return dataclasses.replace(scene, layers=tuple(dataclasses.replace(layer, **cleared) for layer in scene.layers))
+
+
 def _see_through_scene(seed: int):
     rng = np.random.default_rng(seed)
     scene = driving_scene(rng, random_street(rng, SIZE, MAX_DISP), n_objects=(4, 6), see_through_p=1.0)
-    opaque_layers = tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers)
-    opaque = dataclasses.replace(scene, layers=opaque_layers)
-    return scene, opaque
+    return scene, _without(scene, opacity=None)
 
 
 # Seeds whose streets show vehicle windows in both views at SIZE.
@@ -180,9 +183,7 @@ class _Nowhere:
 def _reflective_scene(seed: int):
     rng = np.random.default_rng(seed)
     scene = driving_scene(rng, random_street(rng, SIZE, MAX_DISP), n_objects=(4, 6), reflection_p=1.0)
-    plain_layers = tuple(dataclasses.replace(layer, reflection=None) for layer in scene.layers)
-    plain = dataclasses.replace(scene, layers=plain_layers)
-    return scene, plain
+    return scene, _without(scene, reflection=None)
 
 
 @pytest.mark.parametrize("seed", SEE_THROUGH_SEEDS)
@@ -283,8 +284,7 @@ def _one_vehicle_street(seed: int, lateral: float):
 def test_see_through_windows_show_the_vehicles_inside_just_behind_the_glass(seed, lateral):
     scene, body, inside = _one_vehicle_street(seed, lateral)
     assert len(body) == 2 and len(inside) == 2  # rear and side; a face across the car and its far side
-    opaque_layers = tuple(dataclasses.replace(layer, opacity=None) for layer in scene.layers)
-    opaque = dataclasses.replace(scene, layers=opaque_layers)
+    opaque = _without(scene, opacity=None)
     disparity, layer_index = opaque.render("left")[1:]
     body_pixels = np.isin(layer_index, body)
     # Hidden behind the opaque body, but for the gap between the rear's and the side's cabin outlines.
