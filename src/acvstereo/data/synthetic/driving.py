@@ -123,8 +123,7 @@ def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, floa
     texture = glue(painted[..., :3])
     if painted.shape[-1] == 3:
         return Layer(shape, plane, texture)
-    # A face the glass misses (or a mirroring one without see-through) is opaque everywhere.
-    opacity = glue(painted[..., 3:4]) if np.any(painted[..., 3] < 1) else None
+    opacity = glue(painted[..., 3:4]) if mirror is None or np.any(painted[..., 3] < 1) else None
     layer = Layer(shape, plane, texture, opacity=opacity)
     if mirror is None:
         return layer
