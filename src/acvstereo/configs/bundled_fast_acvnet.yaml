@@ -35,6 +35,12 @@
 # reflections; the see-through windows now show the vehicle's inside (seat backs, dashboard, far
 # side) a few px behind the glass; the KITTI frame's entry kept; lr 6.25e-5 to 3,500, then 3.125e-5,
 # halving at 4,750 and 5,500.
+# Result (bad-2 at 3,500 / 3,750 / 4,000 / 4,250, Middlebury / ETH3D / KITTI): 12.96 / 6.20 / 8.60,
+# 12.98 / 6.20 / 8.47, 13.00 / 6.08 / 8.45, 13.08 / 6.18 / 8.48; selection best at 4,000 (9.18,
+# exported). Over v3 the selection fell steadily at lr 6.25e-5 (steps 1,250-3,250: 9.90 -> 9.24) and
+# has been flat at 3.125e-5 and below in every arm since (9.18-9.33); no halving gave the usual drop.
+# So from the best checkpoint (step 4,000; twelfth session, stated before the restart) the one change
+# is the lr: back to 6.25e-5 until step 6,000 (epoch 24), the mix unchanged.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -119,8 +125,9 @@ stages:
     # period trains ~1,300 steps, so its export has had the decay.
     # Then at 3,500, 4,000 and 4,500 steps (epochs 14, 16, 18): KITTI and Motorcycle had been flat
     # for 1,500 steps at 6.25e-5 (tenth session). Eleventh session: 3.125e-5 from step 3,500 until
-    # 4,750, then halving at 4,750 and 5,500.
-    lr_milestones: [3, 4, 5, 14, 19, 22]
+    # 4,750, then halving at 4,750 and 5,500. Twelfth session, from step 4,000: 6.25e-5 again until
+    # step 6,000 (epoch 24).
+    lr_milestones: [3, 4, 5, 24]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
 save_every_steps: 100
