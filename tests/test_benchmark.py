@@ -113,6 +113,19 @@ def test_benchmark_train_times_full_steps_and_names_the_precision(tmp_path, caps
     assert main([*argv[:-2], "--repeats", "2", "--json", str(tmp_path / "x.json")]) == 2
 
 
+def test_benchmark_train_times_the_step_of_a_changed_training_config(tmp_path, capsys):
+    target = tmp_path / "train.json"
+    changes = ["freeze_bn=true", "frozen_modules=[feature.conv_stem, feature.bn1]"]
+    argv = ["benchmark", "--train", "--model", "fast_acvnet", "--batch", "1", "--size", "64x128",
+            "--threads", "1", "--repeats", "4", "--json", str(target)]
+    assert main([*argv, *(f"--set={change}" for change in changes)]) == 0
+    assert json.loads(target.read_text())["overrides"] == changes
+    assert f"{changes[0]}, {changes[1]}: median" in capsys.readouterr().out
+    assert main([*argv, "--overwrite", "--set", "frozen_modules=[feature.stem]"]) == 2
+    assert "did you mean 'feature.conv_stem'" in capsys.readouterr().err
+    assert main(["benchmark", "--model", "fast_acvnet", "--json", str(tmp_path / "x.json"), "--set", "freeze_bn=true"]) == 2
+
+
 def test_benchmark_train_on_a_configs_data_reports_the_wait_for_data(tmp_path, capsys):
     recipe = tmp_path / "recipe.yaml"
     recipe.write_text("model: fast_acvnet\nnum_workers: 1\nseed: 3\nstages: [{name: full}]\n"

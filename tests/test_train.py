@@ -305,6 +305,8 @@ def test_overrides_and_round_trip(tmp_path):
      "labels must differ"),
     ({"init_checkpoint": "bundled"}, "no weights are bundled for 'tiny_test'"),
     ({"stages": []}, "at least one training stage"),
+    ({"frozen_modules": ["featurs"]}, "frozen_modules: 'featurs' is not a submodule of the model, did you mean 'features'"),
+    ({"frozen_modules": ["features.2"]}, "frozen_modules: 'features.2' has no parameters to freeze"),
     ({"ema_decay": 1.0}, "ema_decay must be between 0 and 1"),
     ({"stages": [{"lr_milestones": [10, 5], "loss_weights": [1.0, 0.3]}]}, "increasing positive epochs"),
     ({"stages": [{"warmup_steps": -1, "loss_weights": [1.0, 0.3]}]}, "warmup_steps must be >= 0"),
@@ -666,6 +668,30 @@ def test_stages_chain_weights_and_checkpoints_load_in_registry(helper, tmp_path)
         run_training(config, tmp_path / "run", train_set=helper.ShiftedPairs(8))
     assert find_resume_checkpoint("auto", tmp_path / "run") == tmp_path / "run" / "last.ckpt"
     assert find_resume_checkpoint("auto", tmp_path / "empty") is None
+
+
+def test_frozen_modules_keep_their_weights_and_statistics_while_the_rest_trains(helper, tmp_path):
+    start = tmp_path / "start.ckpt"
+    torch.manual_seed(0)
+    save_checkpoint(start, create_model("tiny_test", max_disp=32).state_dict())
+    config = config_from_dict({**TINY_CONFIG, "freeze_bn": False, "init_checkpoint": str(start),
+                               "frozen_modules": ["features"], "save_every_steps": 0})
+    run_training(config, tmp_path / "run", train_set=helper.ShiftedPairs(8))
+    before, after = read_state_dict(start), read_state_dict(tmp_path / "run" / "last.ckpt")
+    frozen = [k for k in before if k.startswith("features.")]
+    assert "features.1.running_mean" in frozen and "features.1.num_batches_tracked" in frozen
+    assert all(torch.equal(before[k], after[k]) for k in frozen)
+    assert not torch.allclose(before["cost.weight"], after["cost.weight"])
+
+
+def test_the_timed_training_step_freezes_what_the_config_freezes(helper):
+    config = config_from_dict({**TINY_CONFIG, "freeze_bn": False, "frozen_modules": ["features.0"]})
+    trainer = Trainer(config, Path("."), DistributedContext(device=torch.device("cpu")),
+                      train_set=helper.ShiftedPairs(4))
+    model = unwrap_model(trainer.timing_step().args[0])
+    assert not any(p.requires_grad for p in model.features[0].parameters())
+    assert all(p.requires_grad for p in model.cost.parameters())
+    assert not model.features[0].training and model.features[1].training and model.training
 
 
 def test_cli_trains_synthetic_data_by_config(helper, tmp_path):

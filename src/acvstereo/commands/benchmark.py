@@ -18,6 +18,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--data", metavar="CONFIG",
                         help="--train: also train on this training config's data mix through its loader "
                              "(e.g. bundled_fast_acvnet) and report the share of the step spent waiting for data")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="--train: a training-config value of the timed step, e.g. --set freeze_bn=true "
+                             "--set 'frozen_modules=[feature.block0]'")
     parser.add_argument("--model", required=True, help="registered model name(s), comma-separated")
     parser.add_argument("--size", default="384x1248", help="input HxW (default 384x1248)")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
@@ -51,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
         model_entry(name)
     if args.train:
         return _run_train(args, models)
+    if args.overrides:
+        raise ValueError("--set is an option of --train (training-config values of the timed step)")
     precisions = _names(args.precision or "fp32,fp32-fast,bf16")
     bad = [p for p in precisions if p not in PRECISIONS]
     if bad:
@@ -83,10 +88,12 @@ def _run_train(args: argparse.Namespace, models: list[str]) -> int:
     if target.exists() and not args.overwrite:
         raise FileExistsError(f"{target} exists; pass --overwrite to replace it")
     report = benchmark_train_step(models[0], args.batch, height, width, args.threads,
-                                  precision=args.precision or "auto", repeats=args.repeats, data=args.data)
+                                  precision=args.precision or "auto", repeats=args.repeats, data=args.data,
+                                  overrides=args.overrides)
     write_json(report, target, overwrite=args.overwrite)
+    options = "".join(f", {item}" for item in report["overrides"])
     print(f"{report['model']} training step, batch {report['batch']}, {height}x{width}, {report['threads']} "
-          f"threads, {report['precision_note']}: median {report['train_step_s']:.3f} s "
+          f"threads, {report['precision_note']}{options}: median {report['train_step_s']:.3f} s "
           f"({report['steps_per_s']:.3f} steps/s) over {len(report['times_s'])} steps on {report['hardware']}")
     print(format_split(report["split"]))
     if args.data:

@@ -118,6 +118,17 @@ def _check_buildable(config: TrainConfig, stage: StageConfig, where: str) -> nn.
         raise ConfigError(f"{where}: cannot build {config.model!r}: {' '.join(str(exc).split())}") from None
 
 
+def _check_frozen_modules(names: list[str], model: nn.Module) -> None:
+    """Every ``frozen_modules`` entry names a submodule with parameters of the model."""
+    modules = dict(model.named_modules())
+    for name in names:
+        if not name or name not in modules:
+            raise ConfigError(f"frozen_modules: {repr(name)} is not a submodule of the model"
+                              f"{suggest(name, [m for m in modules if m])}")
+        if not any(True for _ in modules[name].parameters()):
+            raise ConfigError(f"frozen_modules: {name!r} has no parameters to freeze")
+
+
 def _check_positive(config: TrainConfig, keys: Iterable[str]) -> None:
     for key in keys:
         if getattr(config, key) < 1:
@@ -171,6 +182,7 @@ def _check_stage(config: TrainConfig, stage: StageConfig, where: str) -> None:
     if stage.attention_only and stage.freeze_attention:
         raise ConfigError(f"{where}: attention_only and freeze_attention exclude each other")
     model = _check_buildable(config, stage, where)
+    _check_frozen_modules(config.frozen_modules, model)
     default = default_loss_weights(config.model, model, stage.attention_only, stage.freeze_attention)
     if stage.loss_weights is None:
         if default is None:

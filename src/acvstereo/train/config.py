@@ -122,6 +122,9 @@ class TrainConfig:
     ema_decay: float | None = None  # validate and keep a moving average of the weights (train/averaging.py)
     sync_bn: bool = False
     freeze_bn: bool = False
+    # Dotted names of submodules (e.g. feature.block0) that do not train: their parameters get no
+    # gradients and they run in eval mode (BatchNorm on its running statistics).
+    frozen_modules: list[str] = field(default_factory=list)
     init_checkpoint: str | None = None
     val_every_epochs: int = 1
     save_every_steps: int = 0

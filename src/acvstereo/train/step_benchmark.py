@@ -16,7 +16,7 @@ import dataclasses
 import statistics
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import torch
 from torch.utils.data import Dataset
@@ -24,7 +24,7 @@ from torch.utils.data import Dataset
 from ..distributed import DistributedContext
 from ..precision import describe_hardware
 from .checks import validate_config
-from .config import TrainConfig, config_from_dict, load_config
+from .config import TrainConfig, apply_overrides, config_from_dict, load_config
 from .step_split import split_step
 from .trainer import Trainer
 
@@ -52,9 +52,12 @@ class _RandomPairs(Dataset):
 
 def benchmark_train_step(model: str, batch: int, height: int, width: int, threads: int, *,
                          precision: str = "auto", repeats: int = 4, warmup: int = 1,
-                         max_disp: int = 192, device: str = "cpu", data: str | None = None) -> dict[str, Any]:
+                         max_disp: int = 192, device: str = "cpu", data: str | None = None,
+                         overrides: Sequence[str] = ()) -> dict[str, Any]:
     """Time ``repeats`` training steps of ``model`` (complete stage, its default loss weights) at
-    ``batch × 3 × height × width`` with ``threads`` CPU threads; returns the report, whose
+    ``batch × 3 × height × width`` with ``threads`` CPU threads, the training config changed by
+    ``overrides`` (``key=value`` as ``acvstereo train --set``, e.g. ``freeze_bn=true``); returns the
+    report, whose
     ``train_step_s`` is the median, ``precision`` the precision actually run and ``split`` the
     per-stage split; with ``data`` also ``loaded_step_s``, ``data_wait_fraction`` and
     ``loaded_wall_s_per_step`` (steps and waits together: what a run gets)."""
@@ -63,10 +66,10 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
     if min(batch, threads, repeats) < 1 or warmup < 0:
         raise ValueError(f"batch, threads and repeats must be >= 1 and warmup >= 0, got "
                          f"{batch}, {threads}, {repeats}, {warmup}")
-    config = validate_config(config_from_dict({
+    config = validate_config(config_from_dict(apply_overrides({
         "model": model, "max_disp": max_disp, "batch_size": batch, "device": device,
         "amp": TRAIN_PRECISIONS[precision], "grad_clip": 10.0, "stages": [{"name": "full"}],
-    }), check_paths=False)
+    }, overrides)), check_paths=False)
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -81,6 +84,7 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
         torch.set_num_threads(previous_threads)
     return {
         "model": model, "batch": batch, "size": [height, width], "threads": threads, "device": device,
+        "overrides": list(overrides),
         "hardware": describe_hardware(device),
         "precision_asked": precision, "precision": "fp32" if trainer.amp == "none" else trainer.amp,
         "channels_last": trainer.channels_last, "precision_note": trainer.precision_note,
