@@ -36,16 +36,19 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--rounds", type=int, default=3, help="alternations of (now, then)")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per benchmark call")
     parser.add_argument("--train", action="store_true", help="time training steps (batch 2)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="--train: a training-config value of this tree's step only (benchmark --set), "
+                             "e.g. an option REV does not have")
     parser.add_argument("--json", type=Path, help="also write every run's report here")
     return parser.parse_args()
 
 
-def benchmark(args: argparse.Namespace, source: Path, out: Path) -> dict:
+def benchmark(args: argparse.Namespace, source: Path, out: Path, overrides: list[str]) -> dict:
     command = [*ACVSTEREO, "benchmark", "--model", args.model, "--size", args.size,
                "--threads", str(args.threads), "--precision", args.precision,
                "--repeats", str(max(args.repeats, 4 if args.train else 1)), "--json", str(out), "--overwrite"]
     if args.train:
-        command.append("--train")
+        command += ["--train", *(f"--set={item}" for item in overrides)]
     env = {**os.environ, "PYTHONPATH": str(source / "src")}
     subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL)
     return json.loads(out.read_text())
@@ -76,6 +79,8 @@ def stage_line(stages: dict[str, list[float]]) -> str:
 
 def main() -> None:
     args = parse_args()
+    if args.overrides and not args.train:
+        sys.exit("--set is an option of --train")
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         then_tree = scratch / "then"
@@ -85,7 +90,8 @@ def main() -> None:
             runs = {"now": [], "then": []}
             for round_index in range(args.rounds):
                 for side, tree in (("now", REPO), ("then", then_tree)):
-                    report = benchmark(args, tree, scratch / f"{side}{round_index}.json")
+                    report = benchmark(args, tree, scratch / f"{side}{round_index}.json",
+                                       args.overrides if side == "now" else [])
                     runs[side].append(report)
                     print(f"round {round_index + 1}/{args.rounds} {side} done", flush=True)
         finally:
@@ -93,7 +99,7 @@ def main() -> None:
     now = merge([timings(r, args.train) for r in runs["now"]])
     then = merge([timings(r, args.train) for r in runs["then"]])
     print(f"\n{args.size}, {args.threads} threads, {args.rounds} rounds x {args.repeats} runs, alternating; "
-          f"then = {args.commit}, now = this tree")
+          f"then = {args.commit}, now = this tree{''.join(f', {item}' for item in args.overrides)}")
     print("| model | path | then median s (min) | now median s (min) | now / then | stages ms then | stages ms now |")
     print("|---|---|---|---|---|---|---|")
     for key in now:
