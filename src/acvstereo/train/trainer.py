@@ -51,7 +51,6 @@ from ..distributed import (
     shutdown_distributed,
 )
 from .distributed import ResumableDistributedSampler, unwrap_model, wrap_model
-from .folded_norm import fold_frozen_batchnorm
 from .lineage import describe_training_data
 from .losses import default_loss_weights, multi_output_loss
 from .observe import DataWait, RunLog, format_epoch_summary
@@ -268,9 +267,6 @@ class Trainer:
         elif self.config.init_checkpoint:
             load_checkpoint(model, init_checkpoint_path(self.config), strict=False)
         freeze_parameters(model, self.config.frozen_modules)
-        if self.config.freeze_bn and self.amp != "none":
-            _freeze_batchnorm(model)
-            fold_frozen_batchnorm(model)
         return model, same_stage
 
     # ------------------------------------------------------------------ stages and epochs
