@@ -102,6 +102,16 @@ def test_scale_auto_from_a_calibration_runs_no_quick_pass(matcher, pair):
     assert result.scale == fitting_scale(240.0) == 0.72
 
 
+def test_scale_auto_enlarges_a_pair_up_to_max_scale_where_its_disparities_leave_room(matcher, pair):
+    small, _, _ = layered_pair((64, 128), (4, 8))
+    result = matcher.predict(small, np.roll(small, -4, axis=1), scale="auto", max_scale=1.5)
+    assert result.scale == 1.5 and result.disparity.shape == (64, 128)
+    left, right, _ = pair
+    calib = {"vmax": 240.0, "width": SIZE[1]}
+    assert matcher.predict(left, right, scale="auto", calib=calib, max_scale=2).scale == 0.72  # no room
+    assert fitting_scale(100.0, 192, 2.0) == 1.72 and fitting_scale(0.0, max_scale=1.5) == 1.5
+
+
 def test_bad_scales_and_a_calibration_without_auto_are_clear_errors(matcher, pair):
     left, right, _ = pair
     for scale in ("big", ""):
@@ -109,6 +119,11 @@ def test_bad_scales_and_a_calibration_without_auto_are_clear_errors(matcher, pai
             matcher.predict(left, right, scale=scale)
     with pytest.raises(InputError, match="calib is read by scale='auto' only"):
         matcher.predict(left, right, scale=0.5, calib={"vmax": 240.0})
+    with pytest.raises(InputError, match="max_scale is read by scale='auto' only"):
+        matcher.predict(left, right, max_scale=2.0)
+    for max_scale in (0.5, "big", float("inf")):
+        with pytest.raises(InputError, match="max_scale must be a number >= 1"):
+            matcher.predict(left, right, scale="auto", max_scale=max_scale)
 
 
 def _save_pair(folder, pair) -> tuple[str, str]:
@@ -134,3 +149,10 @@ def test_cli_warns_names_the_pair_and_scale_auto_prints_the_scale(tmp_path, caps
     assert "left: matched at scale 0.72 (--scale auto)" in captured.out and "warning" not in captured.err
     assert cli_main(["predict", left, right, "-o", str(tmp_path / "bad"), "--scale", "big"]) == 2
     assert "--scale must be a number or 'auto', got 'big'" in capsys.readouterr().err
+    assert cli_main(["predict", left, right, "-o", str(tmp_path / "up"), "--npy", "--scale", "auto",
+                     "--calib", str(calib), "--max-scale", "2"]) == 0
+    assert "left: matched at scale 0.72 (--scale auto)" in capsys.readouterr().out
+    assert cli_main(["predict", left, right, "-o", str(tmp_path / "bad2"), "--max-scale", "2"]) == 2
+    assert "--max-scale is read by --scale auto only" in capsys.readouterr().err
+    assert cli_main(["predict", left, right, "-o", str(tmp_path / "bad3"), "--scale", "auto", "--max-scale", "0.5"]) == 2
+    assert "--max-scale must be a number >= 1, got '0.5'" in capsys.readouterr().err

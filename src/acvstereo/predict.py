@@ -178,6 +178,17 @@ def _scale_value(scale: Any) -> float:
     return value
 
 
+def _max_scale_value(max_scale: Any) -> float:
+    """``max_scale`` as a float of at least 1; a clear error for anything else."""
+    try:
+        value = float(max_scale)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not np.isfinite(value) or value < 1:
+        raise InputError(f"max_scale must be a number >= 1 (the largest scale 'auto' may choose), got {max_scale!r}")
+    return value
+
+
 def _check_scale(scale: float, height: int, width: int) -> tuple[int, int]:
     """The scaled ``(H, W)``; a clear error for an image too small to match at ``scale``."""
     scaled = round(height * scale), round(width * scale)
@@ -223,13 +234,13 @@ def expected_disparity(calib: Mapping[str, Any], width: int) -> float | None:
     return float(bound) * width / calib["width"] if calib.get("width") else float(bound)
 
 
-def fitting_scale(disparity: float, max_disp: int = 192) -> float:
-    """The largest scale ≤ 1, in hundredths, that brings a ``disparity`` (input px) to at most
-    ``AUTO_MARGIN`` × ``max_disp`` matched px."""
+def fitting_scale(disparity: float, max_disp: int = 192, max_scale: float = 1.0) -> float:
+    """The largest scale ≤ ``max_scale``, in hundredths, that brings a ``disparity`` (input px) to at
+    most ``AUTO_MARGIN`` × ``max_disp`` matched px."""
     if disparity <= 0:
-        return 1.0
+        return max_scale
     # The 1e-9 keeps an exact hundredth (0.72 for 240 px) from flooring to the one below.
-    return min(1.0, max(0.01, math.floor(100 * AUTO_MARGIN * max_disp / disparity + 1e-9) / 100))
+    return min(max_scale, max(0.01, math.floor(100 * AUTO_MARGIN * max_disp / disparity + 1e-9) / 100))
 
 
 def _probe_scale(height: int, width: int) -> float:
@@ -285,7 +296,7 @@ class StereoMatcher:
 
     def predict(
         self, left: Any, right: Any, scale: float | str = 1.0, batch_size: int = 4,
-        calib: Mapping[str, Any] | None = None,
+        calib: Mapping[str, Any] | None = None, max_scale: float = 1.0,
     ) -> Prediction | list[Prediction]:
         """Disparity and confidence for one pair (a ``Prediction``) or a batch (a list of them).
 
@@ -300,14 +311,19 @@ class StereoMatcher:
         ``fitting_scale`` of the disparity that ``calib`` (a Middlebury calibration as
         ``acvstereo.io.read_middlebury_calib`` reads it) expects (``expected_disparity``), else of the
         99.5th percentile of a quick pass at about 1/4 of the size; ``Prediction.scale`` says which.
+        ``max_scale`` > 1 lets ``"auto"`` enlarge pairs whose disparities leave room, up to that scale:
+        finer detail for four times the pixels at 2 (docs/predict.md measures the bundled weights).
         The first result that crowds the top of the range (``range_warning``) warns, once per matcher,
         with a ``DisparityRangeWarning``.
         """
         if calib is not None and scale != "auto":
             raise InputError("calib is read by scale='auto' only")
+        if max_scale != 1.0 and scale != "auto":
+            raise InputError("max_scale is read by scale='auto' only")
+        max_scale = _max_scale_value(max_scale)
         batch = _is_batch(left)
         pairs = _as_pairs(left, right)
-        scales = self._auto_scales(pairs, calib, batch_size) if scale == "auto" else self._scales(pairs, scale)
+        scales = self._auto_scales(pairs, calib, batch_size, max_scale) if scale == "auto" else self._scales(pairs, scale)
         groups: dict[tuple, list[int]] = {}
         for index, ((image, _), pair_scale) in enumerate(zip(pairs, scales)):
             groups.setdefault((image.shape, pair_scale), []).append(index)
@@ -327,7 +343,7 @@ class StereoMatcher:
         return [value] * len(pairs)
 
     def _auto_scales(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], calib: Mapping[str, Any] | None,
-                     batch_size: int) -> list[float]:
+                     batch_size: int, max_scale: float) -> list[float]:
         """``scale="auto"``: every pair's scale, from ``calib`` or from a quick low-resolution pass."""
         expected = [expected_disparity(calib, image.shape[1]) if calib else None for image, _ in pairs]
         by_size: dict[tuple[int, ...], list[int]] = {}
@@ -339,7 +355,7 @@ class StereoMatcher:
             for index, probe in zip(indices, probes):
                 valid = probe.disparity[probe.disparity > 0]
                 expected[index] = float(np.percentile(valid, AUTO_PERCENTILE)) if valid.size else 0.0
-        return [fitting_scale(disparity, self.max_disp) for disparity in expected]
+        return [fitting_scale(disparity, self.max_disp, max_scale) for disparity in expected]
 
     def _run(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], scale: float, batch_size: int) -> list[Prediction]:
         """Predictions for equal-size pairs matched at ``scale``, ``batch_size`` at a time."""

@@ -58,6 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="resize the pair before matching (e.g. 0.5), or auto: the largest scale <= 1 whose "
                             "disparities fit --max-disp, from --calib's vmax/ndisp (Middlebury) or a quick pass at "
                             "1/4 size; the scale used is printed per pair")
+    model.add_argument("--max-scale", default=None, metavar="M",
+                       help="with --scale auto: the largest scale it may choose (default 1; e.g. 1.5 enlarges "
+                            "small pairs whose disparities leave room, for finer detail at 2.25x the time)")
     outputs = parser.add_argument_group("outputs")
     outputs.add_argument("--pfm", action="store_true", help="disparity as NAME.pfm")
     outputs.add_argument("--png16", action="store_true", help="disparity as KITTI uint16 PNG (×256) NAME.png")
@@ -83,6 +86,21 @@ def _scale(text: str) -> float | str:
     except ValueError:
         raise InputError(f"--scale must be a number or 'auto', got {text!r}") from None
     return positive_number(text, "--scale")
+
+
+def _max_scale(text: str | None, scale: float | str) -> float:
+    """``--max-scale``: a number >= 1, read by ``--scale auto`` only."""
+    if text is None:
+        return 1.0
+    if scale != "auto":
+        raise InputError("--max-scale is read by --scale auto only")
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 1):
+        raise InputError(f"--max-scale must be a number >= 1, got {text!r}")
+    return value
 
 
 def _check_backend(args: argparse.Namespace) -> None:
@@ -178,7 +196,7 @@ def _files(pair: StereoPair) -> str:
 
 
 def _predict_pairs(matcher, pairs: Iterable[StereoPair], write: Callable, *, scale: float | str,
-                   calib: dict | None, total: int, progress: bool) -> tuple[int, list[PairFailure]]:
+                   calib: dict | None, max_scale: float, total: int, progress: bool) -> tuple[int, list[PairFailure]]:
     """Predict and write every pair; one that cannot be read or matched is recorded, not fatal. With
     ``--scale auto`` each pair's scale is printed; the first pair out of range is named on stderr."""
     from tqdm import tqdm
@@ -190,7 +208,7 @@ def _predict_pairs(matcher, pairs: Iterable[StereoPair], write: Callable, *, sca
         try:
             with warnings.catch_warnings():  # said here instead, with the pair's name
                 warnings.simplefilter("ignore", DisparityRangeWarning)
-                prediction = matcher.predict(pair.left, pair.right, scale=scale, calib=calib)
+                prediction = matcher.predict(pair.left, pair.right, scale=scale, calib=calib, max_scale=max_scale)
         except (AcvStereoError, OSError) as exc:
             failures.append(PairFailure(pair.name, _files(pair), " ".join(str(exc).split())))
             continue
@@ -221,6 +239,7 @@ def run(args: argparse.Namespace) -> int:
 
     _check_backend(args)
     scale = _scale(args.scale)
+    max_scale = _max_scale(args.max_scale, scale)
     max_disp = int(positive_number(args.max_disp, "--max-disp", int))
     pairs = _resolve_pairs(args)
     camera = resolve_camera(args.calib, args.focal, args.baseline) if args.depth or args.ply else None
@@ -236,7 +255,8 @@ def run(args: argparse.Namespace) -> int:
         written, failures = _predict_pairs(
             matcher, shard(pairs, context), lambda prediction, name: write_outputs(
                 prediction, folder / name, suffixes, camera),
-            scale=scale, calib=calib, total=shard_size(len(pairs), context), progress=context.is_main)
+            scale=scale, calib=calib, max_scale=max_scale, total=shard_size(len(pairs), context),
+            progress=context.is_main)
         every_written = gather_objects(written, context)
         every_failure = [failure for part in gather_objects(failures, context) for failure in part]
     finally:
