@@ -113,7 +113,7 @@ def _freeze_batchnorm(model: nn.Module) -> None:
             module.eval()
 
 
-def freeze_parameters(model: nn.Module, names: Sequence[str]) -> None:
+def _freeze_parameters(model: nn.Module, names: Sequence[str]) -> None:
     """No gradients for the parameters of the submodules ``names`` of ``model``: autograd then skips
     their backward wherever nothing before them trains (the backbone's first blocks)."""
     for name in names:
@@ -121,7 +121,7 @@ def freeze_parameters(model: nn.Module, names: Sequence[str]) -> None:
             parameter.requires_grad_(False)
 
 
-def set_training_modes(train_model: nn.Module, config: TrainConfig) -> None:
+def _set_training_modes(train_model: nn.Module, config: TrainConfig) -> None:
     """Train mode, then eval mode for what ``config`` keeps frozen: every BatchNorm with
     ``freeze_bn``, the ``frozen_modules`` whole."""
     train_model.train()
@@ -266,7 +266,7 @@ class Trainer:
             _load_matching(model, self.carried_state)
         elif self.config.init_checkpoint:
             load_checkpoint(model, init_checkpoint_path(self.config), strict=False)
-        freeze_parameters(model, self.config.frozen_modules)
+        _freeze_parameters(model, self.config.frozen_modules)
         return model, same_stage
 
     # ------------------------------------------------------------------ stages and epochs
@@ -344,7 +344,7 @@ class Trainer:
         stage = self.config.stages[0]
         model, _ = self._build_model(0)
         train_model = wrap_model(model, self.context, sync_bn=self.config.sync_bn)
-        set_training_modes(train_model, self.config)
+        _set_training_modes(train_model, self.config)
         optimizer, scaler = self._optimizer(train_model, stage)
         weights = self._loss_weights(stage, model)
         self.train_set.set_epoch(0, 0)
@@ -357,7 +357,7 @@ class Trainer:
         from tqdm import tqdm
 
         config, stage = self.config, self.config.stages[stage_index]
-        set_training_modes(train_model, config)
+        _set_training_modes(train_model, config)
         run_epoch = sum(s.epochs for s in config.stages[:stage_index]) + epoch
         self.train_set.set_epoch(stage_index, epoch)
         self.sampler.set_position(run_epoch, self.progress.batch * self.rank_batch)
