@@ -41,6 +41,10 @@
 # has been flat at 3.125e-5 and below in every arm since (9.18-9.33); no halving gave the usual drop.
 # So from the best checkpoint (step 4,000; twelfth session, stated before the restart) the one change
 # is the lr: back to 6.25e-5 until step 6,000 (epoch 24), the mix unchanged.
+# Result (bad-2 at 4,250 / 4,500 / 4,750 / 5,000 / 5,250 / 5,500, Middlebury / ETH3D / KITTI):
+# 13.07 / 6.20 / 8.47, 13.17 / 6.06 / 8.35, 13.05 / 5.94 / 8.31, 13.05 / 5.95 / 8.32, 12.97 / 6.06 /
+# 8.33, 12.88 / 6.00 / 8.40; selection 9.25, 9.19, 9.10, 9.11, 9.12, 9.09 (best, exported): better than
+# every validation at 3.125e-5, Motorcycle flat at 10.4. The lr halves at step 6,000 as set.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
