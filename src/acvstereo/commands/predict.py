@@ -94,11 +94,8 @@ def _max_scale(text: str | None, scale: float | str) -> float:
         return 1.0
     if scale != "auto":
         raise InputError("--max-scale is read by --scale auto only")
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (np.isfinite(value) and value >= 1):
+    value = positive_number(text, "--max-scale")
+    if value < 1:
         raise InputError(f"--max-scale must be a number >= 1, got {text!r}")
     return value
 
