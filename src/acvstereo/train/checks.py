@@ -123,9 +123,9 @@ def _check_frozen_modules(names: list[str], model: nn.Module) -> None:
     modules = dict(model.named_modules())
     for name in names:
         if not name or name not in modules:
-            raise ConfigError(f"frozen_modules: {repr(name)} is not a submodule of the model"
+            raise ConfigError(f"frozen_modules: {name!r} is not a submodule of the model"
                               f"{suggest(name, [m for m in modules if m])}")
-        if not any(True for _ in modules[name].parameters()):
+        if next(modules[name].parameters(), None) is None:
             raise ConfigError(f"frozen_modules: {name!r} has no parameters to freeze")
 
 
