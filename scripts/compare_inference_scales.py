@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 from acvstereo import StereoMatcher  # noqa: E402
 from acvstereo.demo import load_motorcycle  # noqa: E402
 from acvstereo.io import read_disparity, read_image  # noqa: E402
+from acvstereo.metrics import score  # noqa: E402
 from acvstereo.train.config import load_config  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,7 +35,7 @@ def held_out_pairs() -> dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]
         names = data.options.get("names")
         if not names:
             continue
-        root = (REPO / data.root).resolve() if not Path(data.root).is_absolute() else Path(data.root)
+        root = REPO / data.root  # an absolute root stays itself
         for name in names:
             disparity, valid = read_disparity(root / "disp" / f"{name}.png")
             domains.setdefault(data.label, []).append((read_image(root / "left" / f"{name}.png"),
@@ -45,14 +46,10 @@ def held_out_pairs() -> dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def scores(matcher: StereoMatcher, pairs: list, scale: str, max_scale: float) -> tuple[float, float]:
-    """Mean EPE and bad-2 % over ``pairs`` matched at ``scale``."""
-    epe, bad2 = [], []
-    for left, right, truth in pairs:
-        kwargs = {"scale": "auto", "max_scale": max_scale} if scale == "auto" else {"scale": float(scale)}
-        error = np.abs(matcher.predict(left, right, **kwargs).disparity - truth)[np.isfinite(truth)]
-        epe.append(error.mean())
-        bad2.append(100 * (error > 2).mean())
-    return float(np.mean(epe)), float(np.mean(bad2))
+    """Mean EPE and bad-2 % over ``pairs`` matched at ``scale`` (the demo's :func:`~acvstereo.metrics.score`)."""
+    kwargs = {"scale": "auto", "max_scale": max_scale} if scale == "auto" else {"scale": float(scale)}
+    each = [score(matcher.predict(left, right, **kwargs).disparity, truth, 0.0) for left, right, truth in pairs]
+    return float(np.mean([s.epe for s in each])), float(np.mean([s.bad2 for s in each]))
 
 
 def main() -> None:

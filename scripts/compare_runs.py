@@ -35,11 +35,11 @@ def latest_validations(run: Path, metric: str) -> dict[str, dict[int, float]]:
     """Validation set label -> step -> ``metric``, from the records after the run's latest start."""
     records = read_run_records(run)
     starts = [index for index, record in enumerate(records) if record.get("event") == "start"]
-    curves: dict[str, dict[int, float]] = {}
+    first, curves = first_label(run), {}
     for record in records[starts[-1] if starts else 0:]:
         kind = record.get("kind", "")
         if kind.startswith("val") and metric in record:
-            label = kind[4:] or first_label(run)
+            label = kind[4:] or first
             curves.setdefault(label, {})[record["step"]] = record[metric]
     return curves
 
