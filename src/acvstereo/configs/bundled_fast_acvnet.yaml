@@ -44,7 +44,12 @@
 # Result (bad-2 at 4,250 / 4,500 / 4,750 / 5,000 / 5,250 / 5,500, Middlebury / ETH3D / KITTI):
 # 13.07 / 6.20 / 8.47, 13.17 / 6.06 / 8.35, 13.05 / 5.94 / 8.31, 13.05 / 5.95 / 8.32, 12.97 / 6.06 /
 # 8.33, 12.88 / 6.00 / 8.40; selection 9.25, 9.19, 9.10, 9.11, 9.12, 9.09 (best, exported): better than
-# every validation at 3.125e-5, Motorcycle flat at 10.4. The lr halves at step 6,000 as set.
+# every validation at 3.125e-5, Motorcycle flat at 10.4.
+# Thirteenth session: the run folder and its optimiser were lost with the machine (now 2 AVX2 cores
+# of an AMD EPYC: fp32 + channels-last). So a fresh run warm-starts from the committed weights (that
+# step 5,500, 10,950 steps in all) with a fresh Adam and moving average, the mix unchanged, at the lr
+# the selection last fell with: 6.25e-5 after a 250-step warm-up (not the v3 start's 5e-4, which
+# was for a new data mix), halving at step 6,000 of this run (epoch 24).
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -121,17 +126,14 @@ steps_per_epoch: 250
 stages:
   - name: finetune
     epochs: 400
-    lr: 0.0005
+    # The v3 run (sessions 9-12) started at 5e-4 and halved after 750, 1,000 and 1,250 steps, then
+    # moved between 6.25e-5 and 3.125e-5 (the history above). Since the thirteenth session's fresh
+    # start from the committed weights: 6.25e-5, halving at step 6,000 (epoch 24).
+    lr: 0.0000625
     # A run that starts from the committed weights gets a fresh Adam: at full lr that cost 0.3 px
     # of real validation EPE over the first 250 steps (2026-12-17), hence the warm-up.
     warmup_steps: 250
-    # Halve the lr after 750, 1,000 and 1,250 steps: at 256x512 crops one 3-hour CPU working
-    # period trains ~1,300 steps, so its export has had the decay.
-    # Then at 3,500, 4,000 and 4,500 steps (epochs 14, 16, 18): KITTI and Motorcycle had been flat
-    # for 1,500 steps at 6.25e-5 (tenth session). Eleventh session: 3.125e-5 from step 3,500 until
-    # 4,750, then halving at 4,750 and 5,500. Twelfth session, from step 4,000: 6.25e-5 again until
-    # step 6,000 (epoch 24).
-    lr_milestones: [3, 4, 5, 24]
+    lr_milestones: [24]
     loss_weights: [1.0, 0.3, 0.5, 0.3]
 val_every_epochs: 1
 save_every_steps: 100
