@@ -106,7 +106,8 @@ def test_benchmark_train_times_full_steps_and_names_the_precision(tmp_path, caps
     assert report["precision"] == expected and report["channels_last"] is True  # every CPU precision
     assert report["hardware"] == precision_module.describe_hardware("cpu")
     printed = capsys.readouterr().out
-    assert "training step" in printed and "forward backward" in printed
+    assert "training step" in printed and "forward backward" in printed and "page faults" in printed
+    assert report["page_faults_per_step"] >= 0 and report["kernel_s_per_step"] >= 0
     split = report["split"]
     assert split["backward_ms"]["features"] > 0 and split["forward_ms"]["features"] > 0
     assert "data_wait_fraction" not in report

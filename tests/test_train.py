@@ -442,6 +442,14 @@ def test_training_precision_is_bf16_where_native_and_channels_last_on_cpu(monkey
     assert ("emulated" in note) is (chosen == "bf16" and not native and device == "cpu")
 
 
+def test_a_cpu_trainer_keeps_freed_memory_for_reuse(helper, tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr("acvstereo.train.trainer.retain_freed_memory", lambda: calls.append(True))
+    config = config_from_dict({**TINY_CONFIG, "device": "cpu"})
+    Trainer(config, tmp_path / "run", DistributedContext(), train_set=helper.ShiftedPairs(8))
+    assert calls == [True]
+
+
 def test_amp_auto_trains_in_the_chosen_layout_and_says_so(helper, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr("acvstereo.precision.cpu_supports_bf16", lambda: True)
     config = config_from_dict({**TINY_CONFIG, "amp": "auto", "device": "cpu", "steps_per_epoch": 1,

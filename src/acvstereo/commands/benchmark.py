@@ -94,7 +94,8 @@ def _run_train(args: argparse.Namespace, models: list[str]) -> int:
     options = "".join(f", {item}" for item in report["overrides"])
     print(f"{report['model']} training step, batch {report['batch']}, {height}x{width}, {report['threads']} "
           f"threads, {report['precision_note']}{options}: median {report['train_step_s']:.3f} s "
-          f"({report['steps_per_s']:.3f} steps/s) over {len(report['times_s'])} steps on {report['hardware']}")
+          f"({report['steps_per_s']:.3f} steps/s) over {len(report['times_s'])} steps on {report['hardware']}; "
+          f"per step {report['page_faults_per_step']:,.0f} page faults, {report['kernel_s_per_step']:.2f} s in the kernel")
     print(format_split(report["split"]))
     if args.data:
         print(f"on the data of {args.data} ({report['num_workers']} loader worker(s)): median "

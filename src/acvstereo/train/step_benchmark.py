@@ -13,6 +13,7 @@ the report adds that step's median and the fraction of its wall time spent waiti
 from __future__ import annotations
 
 import dataclasses
+import math
 import statistics
 import time
 from pathlib import Path
@@ -20,6 +21,11 @@ from typing import Any, Callable, Sequence
 
 import torch
 from torch.utils.data import Dataset
+
+try:
+    import resource
+except ImportError:  # Windows
+    resource = None
 
 from ..distributed import DistributedContext
 from ..precision import describe_hardware
@@ -76,7 +82,7 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
         context = DistributedContext(device=torch.device(device))
         trainer = Trainer(config, Path("."), context, train_set=_RandomPairs(batch, height, width, max_disp))
         step, samples = trainer.timing_step(), next(iter(trainer.loader))
-        times = _timed_calls(lambda: step(*samples), repeats, warmup)
+        times, kernel = _timed_calls(lambda: step(*samples), repeats, warmup)
         median = statistics.median(times)
         split = split_step(lambda: step(*samples), median, device)  # the same warm model
         loaded = _loaded_steps(config, data, context, repeats, warmup) if data else {}
@@ -88,21 +94,34 @@ def benchmark_train_step(model: str, batch: int, height: int, width: int, thread
         "hardware": describe_hardware(device),
         "precision_asked": precision, "precision": "fp32" if trainer.amp == "none" else trainer.amp,
         "channels_last": trainer.channels_last, "precision_note": trainer.precision_note,
-        "train_step_s": median, "times_s": times, "warmup": warmup,
+        "train_step_s": median, "times_s": times, "warmup": warmup, **kernel,
         "steps_per_s": 1 / median, "samples_per_s": batch / median, "split": split, **loaded,
     }
 
 
-def _timed_calls(call: Callable[[], Any], repeats: int, warmup: int) -> list[float]:
-    """Seconds of each of ``repeats`` calls of ``call`` after ``warmup`` untimed ones."""
+def _timed_calls(call: Callable[[], Any], repeats: int, warmup: int) -> tuple[list[float], dict[str, float]]:
+    """Seconds of each of ``repeats`` calls of ``call`` after ``warmup`` untimed ones, and what the
+    kernel did for this process per call meanwhile: ``page_faults_per_step`` (minor faults: memory
+    mapped in afresh) and ``kernel_s_per_step`` (CPU seconds in the kernel)."""
     for _ in range(warmup):
         call()
     times = []
+    before = _kernel_usage()
     for _ in range(repeats):
         started = time.perf_counter()
         call()
         times.append(time.perf_counter() - started)
-    return times
+    after = _kernel_usage()
+    return times, {"page_faults_per_step": (after[0] - before[0]) / repeats,
+                   "kernel_s_per_step": (after[1] - before[1]) / repeats}
+
+
+def _kernel_usage() -> tuple[float, float]:
+    """This process's minor page faults and kernel CPU seconds so far (NaN where unknown)."""
+    if resource is None:
+        return math.nan, math.nan
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return float(usage.ru_minflt), usage.ru_stime
 
 
 def _loaded_steps(config: TrainConfig, data: str, context: DistributedContext, repeats: int,

@@ -29,6 +29,7 @@ from torch.utils.data import DataLoader, Dataset
 from .. import metrics
 from ..checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from ..errors import InputError
+from ..heap import retain_freed_memory
 from ..precision import describe_hardware, prepare_model, training_precision
 from ..registry import create_model
 from .averaging import TRAIN_WEIGHTS, WeightAverage, build_weight_average
@@ -157,6 +158,8 @@ class Trainer:
                              f"{context.world_size} processes")
         self.rank_batch = config.batch_size // context.world_size
         self.amp, self.channels_last, self.precision_note = training_precision(config.amp, self.device)
+        if self.device.type == "cpu":  # every step reallocates the same tensors (acvstereo.heap)
+            retain_freed_memory()
         dataset = train_set if train_set is not None else build_training_set(config.train_data, config.seed)
         self.train_set = SeededSamples(dataset, config.seed)
         if len(self.train_set) < config.batch_size:
