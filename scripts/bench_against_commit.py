@@ -35,7 +35,8 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=3, help="alternations of (now, then)")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per benchmark call")
-    parser.add_argument("--train", action="store_true", help="time training steps (batch 2)")
+    parser.add_argument("--train", action="store_true", help="time training steps")
+    parser.add_argument("--batch", type=int, default=2, help="--train: batch size (default 2)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="--train: a training-config value of this tree's step only (benchmark --set), "
                              "e.g. an option REV does not have")
@@ -48,7 +49,7 @@ def benchmark(args: argparse.Namespace, source: Path, out: Path, overrides: list
                "--threads", str(args.threads), "--precision", args.precision,
                "--repeats", str(max(args.repeats, 4 if args.train else 1)), "--json", str(out), "--overwrite"]
     if args.train:
-        command += ["--train", *(f"--set={item}" for item in overrides)]
+        command += ["--train", "--batch", str(args.batch), *(f"--set={item}" for item in overrides)]
     env = {**os.environ, "PYTHONPATH": str(source / "src")}
     subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL)
     return json.loads(out.read_text())
