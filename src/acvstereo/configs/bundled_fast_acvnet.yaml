@@ -50,6 +50,9 @@
 # step 5,500, 10,950 steps in all) with a fresh Adam and moving average, the mix unchanged, at the lr
 # the selection last fell with: 6.25e-5 after a 250-step warm-up (not the v3 start's 5e-4, which
 # was for a new data mix), halving at step 6,000 of this run (epoch 24).
+# Result (fp32 EMA, bad-2 at steps 250 / 500 / 750, Middlebury / ETH3D / KITTI / Motorcycle): 12.86 /
+# 6.00 / 8.30 / 10.32, 12.86 / 6.98 / 8.65 / 10.28, 12.66 / 5.65 / 8.48 / 10.18; selection 9.05, 9.50,
+# 8.93 (best, exported: 11,700 steps in all) against the committed weights' fp32 9.11.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
