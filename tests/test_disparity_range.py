@@ -6,13 +6,14 @@ import warnings
 
 import numpy as np
 import pytest
+import torch
 from PIL import Image
 from torch import nn
 
 from acvstereo.cli import main as cli_main
 from acvstereo.errors import InputError
 from acvstereo.predict import (DisparityRangeWarning, StereoMatcher, expected_disparity, fitting_scale,
-                               range_warning)
+                               range_warning, resized_images, scaled_size)
 
 from predict_fixtures import one_thread  # noqa: F401  (autouse fixture: one torch thread)
 from serve_fixtures import texture
@@ -156,3 +157,15 @@ def test_cli_warns_names_the_pair_and_scale_auto_prints_the_scale(tmp_path, caps
     assert "--max-scale is read by --scale auto only" in capsys.readouterr().err
     assert cli_main(["predict", left, right, "-o", str(tmp_path / "bad3"), "--scale", "auto", "--max-scale", "0.5"]) == 2
     assert "--max-scale must be a number >= 1, got '0.5'" in capsys.readouterr().err
+
+
+def test_scaled_size_and_resized_images():
+    assert scaled_size(1.5, 40, 70) == (60, 105) and scaled_size(1.0, 40, 70) == (40, 70)
+    with pytest.raises(InputError, match="too small to match"):
+        scaled_size(0.01, 40, 70)
+    images = torch.rand(2, 3, 40, 70)
+    assert resized_images(images, (40, 70)) is images
+    torch.testing.assert_close(resized_images(images, (20, 35)), torch.nn.functional.interpolate(
+        images, size=(20, 35), mode="bilinear", align_corners=False, antialias=True))
+    torch.testing.assert_close(resized_images(images, (80, 140)), torch.nn.functional.interpolate(
+        images, size=(80, 140), mode="bilinear", align_corners=False))

@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
@@ -39,6 +40,7 @@ from .data.transforms import BottomRightCrop, Normalize, PadToMultiple, PadTopRi
 from .distributed import DistributedContext, barrier, gather_objects, shard, shard_size
 from .errors import InputError
 from .io import write_disparity
+from .predict import resized_images, scaled_size
 
 __all__ = ["Protocol", "PROTOCOLS", "prepare_inputs", "predict_disparity", "image_tally",
            "EvaluationResult", "evaluate", "prediction_path"]
@@ -133,32 +135,53 @@ def _round_up(value: int, multiple: int) -> int:
     return -(-value // multiple) * multiple
 
 
+def _check_scalable(protocol: Protocol, scale: float) -> None:
+    if scale != 1 and protocol.convention == CROP_BOTTOM_RIGHT:
+        raise InputError(f"scale is for the benchmarks that pad their images; {protocol.name} crops them")
+
+
 def prepare_inputs(
     left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor,
-    protocol: Protocol, multiple: int,
+    protocol: Protocol, multiple: int, scale: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
     """Apply ``protocol``'s input convention to one ``[3,H,W]`` [0, 1] sample.
 
     Returns the normalised model inputs, the ground truth and valid mask the prediction is scored
     against (cropped for Scene Flow, untouched otherwise) and ``restore``, which maps a model output
-    ``[..., H', W']`` onto that ground truth's grid.
+    ``[..., H', W']`` onto that ground truth's grid. ``scale`` (the padding protocols only) resizes
+    the views first, as ``StereoMatcher.predict(..., scale=...)`` does; ``restore`` then resizes the
+    prediction back and rescales its values to the ground truth's pixels.
     """
     height, width = left.shape[-2:]
     normalize = Normalize()
+    _check_scalable(protocol, scale)
     if protocol.convention == CROP_BOTTOM_RIGHT:
         size = [_round_down(min(c, s), multiple) for c, s in zip(protocol.crop_size, (height, width))]
         if min(size) == 0:
             raise InputError(f"a {height}x{width} image is smaller than the input multiple {multiple}")
         left, right, disparity, valid = normalize(*BottomRightCrop(*size)(left, right, disparity, valid))
         return left, right, disparity, valid, lambda output: output
+    scaled = scaled_size(scale, height, width)
+    left, right = resized_images(torch.stack((left, right)), scaled)
+    placeholder = torch.zeros(scaled)  # the pads' ground-truth slots: the ground truth stays as it is
     if protocol.convention == PAD_TOP_RIGHT:
-        target = [max(m, _round_up(s, multiple)) for m, s in zip(protocol.min_size, (height, width))]
+        target = [max(m, _round_up(s, multiple)) for m, s in zip(protocol.min_size, scaled)]
         pad = PadTopRight(*target)
-        padded_left, padded_right, _, _ = pad(*normalize(left, right, disparity, valid))
+        padded_left, padded_right, _, _ = pad(*normalize(left, right, placeholder, placeholder > 0))
     else:
         pad = PadToMultiple(multiple, anchor="top_left")
-        padded_left, padded_right, _, _ = normalize(*pad(left, right, disparity, valid))
-    return padded_left, padded_right, disparity, valid, lambda output: pad.unpad(output, height, width)
+        padded_left, padded_right, _, _ = normalize(*pad(left, right, placeholder, placeholder > 0))
+
+    def restore(output: torch.Tensor) -> torch.Tensor:
+        output = pad.unpad(output, *scaled)
+        if scaled == (height, width):
+            return output
+        # as StereoMatcher restores a prediction: bilinear, values in the ground truth's pixels
+        full = F.interpolate(output.reshape(-1, 1, *scaled), size=(height, width), mode="bilinear",
+                             align_corners=False) * (width / scaled[1])
+        return full.reshape(*output.shape[:-2], height, width)
+
+    return padded_left, padded_right, disparity, valid, restore
 
 
 def predict_disparity(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -283,6 +306,7 @@ def evaluate(
     progress: bool = True,
     dataset_kwargs: dict[str, Any] | None = None,
     context: DistributedContext | None = None,
+    scale: float = 1.0,
 ) -> EvaluationResult:
     """Evaluate ``model`` (any registered architecture) on ``benchmark`` (a :data:`PROTOCOLS` key).
 
@@ -293,9 +317,14 @@ def evaluate(
     quarter resolution; the summary records the resolution scored). The benchmark's extra files are
     checked before any inference (see the module's docstring). With a ``context`` of several
     processes (``torchrun``), each scores every ``world_size``-th image and writes its predictions;
-    every process returns the whole result, equal to a single process's.
+    every process returns the whole result, equal to a single process's. ``scale`` matches every
+    pair resized by that factor (as ``acvstereo predict --scale``; the padding benchmarks only) and
+    scores the prediction resized back, against the ground truth as it is.
     """
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        raise InputError(f"scale must be a positive number, got {scale!r}")
     protocol = _protocol(benchmark)
+    _check_scalable(protocol, scale)
     if min_size is not None:
         protocol = dataclasses.replace(protocol, min_size=tuple(min_size))
     dataset = _build_dataset(protocol, root, split, dict(dataset_kwargs or {}))
@@ -314,6 +343,8 @@ def evaluate(
             "model": getattr(model, "model_name", type(model).__name__), "max_disp": max_disp}
     if isinstance(dataset, Middlebury2014):
         meta["resolution"] = dataset.resolution
+    if scale != 1:
+        meta["scale"] = scale
     if lacking:
         meta["not_available"] = _not_available(protocol, lacking)
     result = EvaluationResult(protocol, metrics.MetricAccumulator(), meta=meta)
@@ -321,7 +352,7 @@ def evaluate(
 
     def score(position: int) -> tuple[int, metrics.ErrorTally | None]:
         index = indices[position]
-        left, right, gt, valid, restore = prepare_inputs(*dataset[index], protocol, multiple)
+        left, right, gt, valid, restore = prepare_inputs(*dataset[index], protocol, multiple, scale)
         pred = restore(predict_disparity(model, left, right)).numpy()
         if targets:
             targets[position].parent.mkdir(parents=True, exist_ok=True)

@@ -31,8 +31,8 @@ from .registry import create_model, model_entry
 from .visualize import colorize
 
 __all__ = ["StereoMatcher", "Prediction", "DisparityRangeWarning", "bundled_checkpoint", "normalized_input",
-           "range_warning", "expected_disparity", "fitting_scale", "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD",
-           "MIN_SIDE"]
+           "resized_images", "scaled_size", "range_warning", "expected_disparity", "fitting_scale",
+           "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -71,12 +71,19 @@ def _resolve_device(device: str | torch.device) -> torch.device:
     return device
 
 
+def resized_images(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``[B,C,H,W]`` images resized to ``size`` as a pair is matched at a scale: bilinear,
+    antialiased when shrinking; unchanged at their own size."""
+    if tuple(images.shape[-2:]) == tuple(size):
+        return images
+    shrinking = size[0] < images.shape[-2]
+    return F.interpolate(images, size=size, mode="bilinear", align_corners=False, antialias=shrinking)
+
+
 def normalized_input(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """``[B,3,H,W]`` float RGB in [0, 1] as the model takes it: resized to ``size`` (bilinear,
-    antialiased when shrinking) and ImageNet-normalised."""
-    if tuple(images.shape[-2:]) != tuple(size):
-        shrinking = size[0] < images.shape[-2]
-        images = F.interpolate(images, size=size, mode="bilinear", align_corners=False, antialias=shrinking)
+    """``[B,3,H,W]`` float RGB in [0, 1] as the model takes it: resized to ``size``
+    (:func:`resized_images`) and ImageNet-normalised."""
+    images = resized_images(images, size)
     mean = torch.tensor(IMAGENET_MEAN, device=images.device).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, device=images.device).view(1, 3, 1, 1)
     return (images - mean) / std
@@ -189,8 +196,9 @@ def _max_scale_value(max_scale: Any) -> float:
     return value
 
 
-def _check_scale(scale: float, height: int, width: int) -> tuple[int, int]:
-    """The scaled ``(H, W)``; a clear error for an image too small to match at ``scale``."""
+def scaled_size(scale: float, height: int, width: int) -> tuple[int, int]:
+    """The ``(H, W)`` a ``height`` x ``width`` image is matched at for ``scale``; a clear error for an
+    image too small to match at ``scale``."""
     scaled = round(height * scale), round(width * scale)
     if min(scaled) < MIN_SIDE:
         raise InputError(
@@ -339,7 +347,7 @@ class StereoMatcher:
         """A numeric ``scale`` for every pair, checked for all of them before the network runs."""
         value = _scale_value(scale)
         for image, _ in pairs:
-            _check_scale(value, *image.shape[:2])
+            scaled_size(value, *image.shape[:2])
         return [value] * len(pairs)
 
     def _auto_scales(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], calib: Mapping[str, Any] | None,
@@ -359,7 +367,7 @@ class StereoMatcher:
 
     def _run(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]], scale: float, batch_size: int) -> list[Prediction]:
         """Predictions for equal-size pairs matched at ``scale``, ``batch_size`` at a time."""
-        scaled = _check_scale(scale, *pairs[0][0].shape[:2])
+        scaled = scaled_size(scale, *pairs[0][0].shape[:2])
         predictions = []
         for chunk in _chunks(list(pairs), max(1, int(batch_size))):
             disparity, confidence = self._match(chunk, scaled)

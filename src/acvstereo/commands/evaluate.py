@@ -10,6 +10,7 @@ from ..checkpoint import resolve_checkpoint
 from ..data.datasets import MIDDLEBURY_RESOLUTIONS
 from ..errors import InputError
 from ..evaluation import PROTOCOLS, evaluate
+from ..outputs import positive_number
 from ..predict import DEFAULT_MODEL
 from ..registry import create_model
 
@@ -34,6 +35,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--checkpoint",
                         help="checkpoint file, released format or ours (default: the model's bundled weights)")
     parser.add_argument("--max-disp", type=int, default=192, help="maximum disparity (default 192)")
+    parser.add_argument("--scale", default="1.0",
+                        help="match every pair resized by this factor, as predict --scale (e.g. 1.5 for small "
+                             "pairs; padding benchmarks only); scored against the ground truth as it is")
     parser.add_argument("--limit", type=int, help="evaluate the first N images only")
     parser.add_argument("--csv", metavar="PATH", help="write per-image metrics as CSV")
     parser.add_argument("--json", metavar="PATH", help="write the aggregate metrics as JSON")
@@ -49,6 +53,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
         raise InputError(f"--limit must be at least 1, got {args.limit}")
     if args.threads is not None and args.threads < 1:
         raise InputError(f"--threads must be at least 1, got {args.threads}")
+    args.scale = positive_number(args.scale, "--scale")
     if args.resolution and args.dataset != "middlebury":
         raise InputError(f"--resolution is for --dataset middlebury only, not {args.dataset}")
     for option, path in (("--csv", args.csv), ("--json", args.json)):
@@ -75,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         options = {"resolution": args.resolution} if args.resolution else {}
         result = evaluate(model, args.dataset, args.root, args.split, max_disp=args.max_disp, limit=args.limit,
                           save_dir=args.save_dir, overwrite=args.overwrite, dataset_kwargs=options,
-                          context=context)
+                          context=context, scale=args.scale)
     finally:
         shutdown_distributed()
     if not context.is_main:
