@@ -140,6 +140,14 @@ def test_downscale_on_request_keeps_the_input_size(client, tmp_path):
     assert "downscaled ×0.781" in outputs(result)["summary"]
 
 
+def test_enlarge_matches_a_small_pair_enlarged_within_the_limit(client, matcher, tmp_path):
+    left, right = write_pair(tmp_path, "small", "rgb", seed=2, shift=8)
+    result = ask(client, left, right, enlarge=True)
+    disparity = read_pfm(download(result, ".pfm"))
+    assert disparity.shape == SIZE and "enlarged ×1.50" in outputs(result)["summary"]  # 0.02 MP allows 1.56
+    np.testing.assert_allclose(disparity, matcher.predict(left, right, scale=1.5).disparity, atol=1e-3)
+
+
 def _bad_inputs(folder: Path) -> dict[str, tuple[dict, str]]:
     """Case -> (request, a piece of the message the page shows)."""
     left, right = write_pair(folder, "ok", "rgb", seed=3, shift=4)

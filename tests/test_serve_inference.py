@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from acvstereo.serve.inference import VIEW_DEPTH_PERCENTILE, view_points
+from acvstereo.serve.inference import ENLARGE_LIMIT, VIEW_DEPTH_PERCENTILE, Budget, _scale_note, view_points
 
 
 def test_view_points_leave_out_the_far_outliers_and_turn_y_up():
@@ -23,3 +23,18 @@ def test_view_points_leave_out_the_far_outliers_and_turn_y_up():
 
 def test_view_points_of_an_empty_cloud_is_empty():
     assert view_points(np.zeros((0, 6))).shape == (0, 6)
+
+
+def test_largest_enlargement_stays_within_the_budget_and_the_limit():
+    budget = Budget(20_000)
+    assert budget.largest_enlargement(64, 128) == ENLARGE_LIMIT  # 1.56 would fit
+    assert budget.largest_enlargement(100, 150) == 1.15  # sqrt(20000 / 15000) = 1.1547
+    assert budget.largest_enlargement(100, 200) == 1.0  # fills the budget
+    assert budget.largest_enlargement(200, 200) == 1.0  # above it: downscale's business
+
+
+def test_scale_note_says_why():
+    assert _scale_note(1.0, 1.5) == ""
+    assert "enlarged ×1.50" in _scale_note(1.5, 1.5)
+    assert "to fit the size limit" in _scale_note(0.781, 1.0)
+    assert "for the disparity range" in _scale_note(0.8, 1.5)

@@ -20,7 +20,8 @@ from ..errors import InputError
 from ..registry import list_models
 from ..visualize import colorize
 from .cache import FileCache
-from .inference import DOWNLOAD_SUFFIXES, VIEW_SUFFIX, Budget, MatcherPool, MatchRequest, MatchResult, run_request
+from .inference import (DOWNLOAD_SUFFIXES, ENLARGE_LIMIT, VIEW_SUFFIX, Budget, MatcherPool, MatchRequest,
+                        MatchResult, run_request)
 
 __all__ = ["ServeSettings", "build_app", "write_examples", "BUNDLED", "API_NAME"]
 
@@ -78,8 +79,8 @@ def summary_markdown(request: MatchRequest, result: MatchResult, device: str) ->
     weights = Path(request.checkpoint).name if request.checkpoint else BUNDLED
     lines = [f"**{width}×{height} px matched in {result.seconds:.2f} s** — {request.model} "
              f"({html.escape(weights)}), {request.precision}, {device}"]
-    if result.scale != 1.0:
-        lines.append(f"downscaled ×{result.scale:.3f} to fit the size limit; disparity returned at full size")
+    if result.scale_note:
+        lines.append(result.scale_note)
     if result.scores is not None:
         lines.append(f"against the ground truth: **EPE {result.scores.epe:.2f} px, bad-2 {result.scores.bad2:.2f} %**")
     lines.append(result.camera_note)
@@ -101,7 +102,7 @@ def _match_event(settings: ServeSettings, pool: MatcherPool):
     def match(left: Upload = None, right: Upload = None, split: bool = False, model: str = settings.model,
               checkpoint: str = BUNDLED, checkpoint_file: Upload = None, precision: str = settings.precision,
               downscale: bool = False, ground_truth: Upload = None, calib: Upload = None,
-              focal: float | None = None, baseline: float | None = None) -> tuple:
+              focal: float | None = None, baseline: float | None = None, enlarge: bool = False) -> tuple:
         try:
             checkpoint = _choice(checkpoint, (BUNDLED, *settings.checkpoints), "checkpoint")
             request = MatchRequest(
@@ -109,6 +110,7 @@ def _match_event(settings: ServeSettings, pool: MatcherPool):
                 model=_choice(model, list_models(), "model"),
                 checkpoint=_path(checkpoint_file) or (None if checkpoint == BUNDLED else checkpoint),
                 precision=_choice(precision, settings.precisions, "precision"), downscale=bool(downscale),
+                enlarge=bool(enlarge),
                 ground_truth=_path(ground_truth), calib=_path(calib), focal=focal, baseline=baseline,
             )
             uploads = (request.left, request.right, request.checkpoint, request.ground_truth, request.calib)
@@ -157,6 +159,9 @@ def _inputs(settings: ServeSettings) -> dict[str, gr.components.Component]:
                                   elem_id="checkpoint-file")
         downscale = gr.Checkbox(label="downscale pairs above the size limit instead of refusing them",
                                 elem_id="downscale")
+        enlarge = gr.Checkbox(label=f"enlarge small pairs before matching (up to {ENLARGE_LIMIT:g}×, within the "
+                                    f"size limit): finer detail, up to {ENLARGE_LIMIT ** 2:g}× the time",
+                              elem_id="enlarge")
     with gr.Accordion("ground truth and camera (optional)", open=False):
         with gr.Row():
             ground_truth = gr.File(label="ground-truth disparity", file_types=[".pfm", ".png", ".npy"],
@@ -169,7 +174,7 @@ def _inputs(settings: ServeSettings) -> dict[str, gr.components.Component]:
                                  elem_id="baseline")
     return {"left": left, "right": right, "split": split, "model": model, "checkpoint": checkpoint,
             "checkpoint_file": checkpoint_file, "precision": precision, "downscale": downscale,
-            "ground_truth": ground_truth, "calib": calib, "focal": focal, "baseline": baseline}
+            "ground_truth": ground_truth, "calib": calib, "focal": focal, "baseline": baseline, "enlarge": enlarge}
 
 
 def _outputs() -> list[gr.components.Component]:

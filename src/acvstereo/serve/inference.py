@@ -40,6 +40,9 @@ VIEW_SUFFIX = "_view.ply"
 VIEW_DEPTH_PERCENTILE = 98.0
 # Beyond the matching budget times this, an image is refused before it is decoded, downscale or not.
 DECODE_FACTOR = 16
+# The largest scale *enlarge* lets ``scale="auto"`` choose (docs/predict.md: 1.5 was better than 1 in
+# every domain with the bundled weights, 2 worse than 1.5 on KITTI).
+ENLARGE_LIMIT = 1.5
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,12 @@ class Budget:
                              f"smaller images")
         return math.sqrt(self.max_pixels / pixels)
 
+    def largest_enlargement(self, height: int, width: int) -> float:
+        """The largest scale, at most ``ENLARGE_LIMIT`` and in hundredths, at which an ``height × width``
+        pair still fits the budget (1 for a pair that fills it)."""
+        fitting = math.floor(100 * math.sqrt(self.max_pixels / (height * width)) + 1e-9) / 100
+        return max(1.0, min(ENLARGE_LIMIT, fitting))
+
 
 def _side(pixels: int) -> str:
     """A 4:3 frame of ``pixels`` pixels, as ``W×H``."""
@@ -111,7 +120,8 @@ class MatchRequest:
     """One request: file paths of the uploads (their names are the names the user gave them) and options.
 
     With ``side_by_side`` the left image holds both views and ``right`` must be empty. ``checkpoint``
-    None means the model's bundled weights. ``calib``, ``focal`` and ``baseline`` give the camera of
+    None means the model's bundled weights. ``enlarge`` lets a pair within the size limit be matched
+    enlarged (``scale="auto"`` up to ``ENLARGE_LIMIT``, within the limit) for finer detail. ``calib``, ``focal`` and ``baseline`` give the camera of
     the point cloud as ``acvstereo predict --calib/--focal/--baseline`` do.
     """
 
@@ -122,6 +132,7 @@ class MatchRequest:
     checkpoint: str | None = None
     precision: str = "fp32"
     downscale: bool = False
+    enlarge: bool = False
     ground_truth: str | None = None
     calib: str | None = None
     focal: float | None = None
@@ -142,6 +153,7 @@ class MatchResult:
     camera_note: str
     scores: DemoScores | None = None
     error_map: Path | None = None
+    scale_note: str = ""  # why the pair was matched at another scale than 1, for the page
 
 
 def _friendly(exc: Exception, path: str | None) -> InputError:
@@ -246,6 +258,16 @@ def view_points(points: np.ndarray) -> np.ndarray:
     return upright
 
 
+def _scale_note(scale: float, enlargement: float) -> str:
+    """Why a pair was matched at ``scale`` (``enlargement`` > 1: *enlarge* let auto choose it)."""
+    if scale == 1.0:
+        return ""
+    if scale > 1.0:
+        return f"enlarged ×{scale:.2f} before matching (finer detail); disparity returned at the input's size"
+    reason = "for the disparity range" if enlargement > 1.0 else "to fit the size limit"
+    return f"downscaled ×{scale:.3f} {reason}; disparity returned at full size"
+
+
 def run_request(request: MatchRequest, pool: MatcherPool, budget: Budget, folder: Path) -> MatchResult:
     """Check, match and write one request into ``folder``. Every bad input is an ``InputError``, raised
     before the network runs."""
@@ -255,12 +277,16 @@ def run_request(request: MatchRequest, pool: MatcherPool, budget: Budget, folder
     camera, camera_note = request_camera(request, shape)
     truth = read_ground_truth(request.ground_truth, shape) if request.ground_truth else None
     matcher = _matcher(pool, request)
+    enlargement = budget.largest_enlargement(*shape) if request.enlarge and scale == 1.0 else 1.0
     start = time.perf_counter()
-    prediction = matcher.predict(left, right, scale=scale)
+    if enlargement > 1.0:
+        prediction = matcher.predict(left, right, scale="auto", max_scale=enlargement)
+    else:
+        prediction = matcher.predict(left, right, scale=scale)
     seconds = time.perf_counter() - start
     stem = folder / _pair_name(request)
     result = MatchResult(prediction, _write_files(prediction, stem, camera), disparity_range(prediction.disparity),
-                         seconds, scale, camera_note)
+                         seconds, prediction.scale, camera_note, scale_note=_scale_note(prediction.scale, enlargement))
     if truth is not None:
         result.scores = score(prediction.disparity, np.where(truth[1], truth[0], np.nan), seconds)
         result.error_map = stem.with_name(stem.name + "_error.png")
