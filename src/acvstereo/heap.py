@@ -4,8 +4,9 @@ A training step allocates and frees the same few hundred tensors every step, man
 MB. glibc serves blocks above its mmap threshold (128 KiB, adapting up to 32 MiB) with fresh
 mappings and unmaps them when they are freed, so every step the kernel maps, zeroes and faults them
 in again. Measured on 2 AVX2 cores of an AMD EPYC (fp32 Fast-ACVNet step, batch 4, 256x512): 20-70
-thousand page faults and 1.2-1.8 s of kernel time a step, against none and 0.1 s with the heap
-kept (``scripts/bench_train_allocation.py``). Only where memory comes from changes, not a number.
+thousand page faults and 1.2-1.8 s of kernel time a step, against ~4 thousand and 0.55-0.68 s with
+the heap kept (0.1 s with PyTorch's huge pages off as well; ``acvstereo benchmark --train`` prints
+both, docs/training.md). Only where memory comes from changes, not a number.
 """
 from __future__ import annotations
 

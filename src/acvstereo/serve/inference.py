@@ -121,7 +121,8 @@ class MatchRequest:
 
     With ``side_by_side`` the left image holds both views and ``right`` must be empty. ``checkpoint``
     None means the model's bundled weights. ``enlarge`` lets a pair within the size limit be matched
-    enlarged (``scale="auto"`` up to ``ENLARGE_LIMIT``, within the limit) for finer detail. ``calib``, ``focal`` and ``baseline`` give the camera of
+    enlarged (``scale="auto"`` up to ``ENLARGE_LIMIT``, within the limit) for finer detail.
+    ``calib``, ``focal`` and ``baseline`` give the camera of
     the point cloud as ``acvstereo predict --calib/--focal/--baseline`` do.
     """
 
