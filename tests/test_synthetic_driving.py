@@ -22,10 +22,10 @@ MAX_DISP = 192
 SEEDS = range(6)
 
 
-def _street_and_scene(seed: int, size: tuple[int, int] = SIZE):
+def _street_and_scene(seed: int, size: tuple[int, int] = SIZE, **options):
     rng = np.random.default_rng(seed)
     street = random_street(rng, size, MAX_DISP)
-    return street, driving_scene(rng, street)
+    return street, driving_scene(rng, street, **options)
 
 
 def _projected_disparity(street, layer, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -46,8 +46,9 @@ def _projected_disparity(street, layer, xs: np.ndarray, ys: np.ndarray) -> np.nd
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_ground_truth_is_the_projection_of_the_street(seed):
-    street, scene = _street_and_scene(seed)
+@pytest.mark.parametrize("furniture_p", [0.0, 1.0])
+def test_ground_truth_is_the_projection_of_the_street(seed, furniture_p):
+    street, scene = _street_and_scene(seed, furniture_p=furniture_p)
     _, disparity, layer_index = scene.render("left")
     xs, ys = scene.pixel_grid()
     for index in np.unique(layer_index):
@@ -243,8 +244,9 @@ def test_see_through_and_reflections_are_off_by_default_and_combine():
 
 
 @pytest.mark.parametrize("option, what", [("see_through_p", "the windows of its vehicles"),
-                                          ("reflection_p", "the glass and paint of its vehicles")])
-def test_vehicle_options_are_validated_probabilities_of_the_driving_layout(option, what):
+                                          ("reflection_p", "the glass and paint of its vehicles"),
+                                          ("furniture_p", "the furniture of its sidewalks")])
+def test_driving_options_are_validated_probabilities_of_the_driving_layout(option, what):
     rng = lambda: np.random.default_rng(5)  # noqa: E731
     with pytest.raises(ValueError, match=rf"{option} is an option of layout='driving' \({what}\)"):
         random_scene(rng(), SIZE, MAX_DISP, **{option: 0.5})
@@ -256,8 +258,9 @@ def test_vehicle_options_are_validated_probabilities_of_the_driving_layout(optio
     np.testing.assert_array_equal(item["left"], expected["left"])
 
 
-@pytest.mark.parametrize("flag, option", [("--see-through", "see_through_p"), ("--reflections", "reflection_p")])
-def test_synth_command_writes_streets_with_vehicle_options(tmp_path, flag, option):
+@pytest.mark.parametrize("flag, option", [("--see-through", "see_through_p"), ("--reflections", "reflection_p"),
+                                          ("--furniture", "furniture_p")])
+def test_synth_command_writes_streets_with_driving_options(tmp_path, flag, option):
     out = tmp_path / "streets"
     args = ["synth", "--out", str(out), "--n", "1", "--size", "96x320", "--seed", "4", "--layout", "driving",
             flag, "1", "--no-photometric"]

@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reflections", type=float, default=0.0, metavar="P",
                         help="driving layout: the probability that a vehicle's glass and paint mirror the sky "
                              "and tree crowns, at a smaller disparity than the car's own (default 0)")
+    parser.add_argument("--furniture", type=float, default=0.0, metavar="P",
+                        help="driving layout: the probability that a sidewalk has street furniture (rows of "
+                             "bollards, railings, people: thin things in front of the street) (default 0)")
     parser.add_argument("--no-photometric", action="store_true",
                         help="ideal cameras: no camera model (v2) or per-view jitter (v1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
@@ -78,14 +81,16 @@ def run(args: argparse.Namespace) -> int:
     if args.max_disp <= 0:
         raise InputError(f"--max-disp must be positive, got {args.max_disp}")
     for flag, value, what in (("--see-through", args.see_through, "the windows of its vehicles"),
-                              ("--reflections", args.reflections, "the glass and paint of its vehicles")):
+                              ("--reflections", args.reflections, "the glass and paint of its vehicles"),
+                              ("--furniture", args.furniture, "the furniture of its sidewalks")):
         if not 0.0 <= value <= 1.0:
             raise InputError(f"{flag} must be a probability in [0, 1], got {value}")
         if value and args.layout != "driving":
             raise InputError(f"{flag} is an option of --layout driving ({what})")
     dataset = SyntheticStereo(args.n, parse_size(args.size), args.seed, args.max_disp,
                               photometric=not args.no_photometric, generator=args.generator,
-                              layout=args.layout, see_through_p=args.see_through, reflection_p=args.reflections)
+                              layout=args.layout, see_through_p=args.see_through, reflection_p=args.reflections,
+                              furniture_p=args.furniture)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")

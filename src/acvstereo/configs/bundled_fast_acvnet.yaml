@@ -53,6 +53,15 @@
 # Result (fp32 EMA, bad-2 at steps 250 / 500 / 750, Middlebury / ETH3D / KITTI / Motorcycle): 12.86 /
 # 6.00 / 8.30 / 10.32, 12.86 / 6.98 / 8.65 / 10.28, 12.66 / 5.65 / 8.48 / 10.18; selection 9.05, 9.50,
 # 8.93 (best, exported: 11,700 steps in all) against the committed weights' fp32 9.11.
+# Fourteenth session (same machine, the run resumed at step 800): at step 1,000 12.72 / 6.20 / 8.27 /
+# 10.25, selection 9.06: flat since step 250 (9.05, 9.50, 8.93, 9.06), as KITTI (8.3-8.7) and
+# Motorcycle (10.2-10.5) have been for ~4,000 steps (model card curve). On the KITTI validation
+# frames 84 % (2015) and 42 % (2012) of the bad-2 pixels are predicted too far; outside the cars'
+# glass the largest group is thin foreground (bollards, a bicycle stand, sign posts, people: 1.4-1.9 %
+# of the pixels, wrong at 54-75 %, 10-16 % of the bad ones). So from step 1,100 (stated before the
+# restart) the one change: the driving scenes get street furniture on 80 % of their sidewalks
+# (furniture_p 0.8: rows of bollards, railings, people; docs/synthetic.md); lr, mix and all else
+# unchanged, the run continues from its last checkpoint (optimiser and moving average kept).
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -101,7 +110,7 @@ train_data:
     crop: [256, 512]
     camera_jitter: 0.5
     options: {n: 100000, size: [320, 1024], max_disp: 192, seed: 1, generator: v2, layout: driving,
-              see_through_p: 0.8}
+              see_through_p: 0.8, furniture_p: 0.8}
 select: {metric: thres2, labels: [middlebury, eth3d, kitti]}
 val_data:
   - name: folder

@@ -114,7 +114,8 @@ def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
             layout = f", {options['layout']} layout" if options.get("layout", "clutter") != "clutter" else ""
             glass = f", see-through windows p={options['see_through_p']}" if options.get("see_through_p") else ""
             mirrors = f", reflective vehicles p={options['reflection_p']}" if options.get("reflection_p") else ""
-            what = f"synthetic (generator {options.get('generator', 'v1')}{layout}{glass}{mirrors})"
+            furniture = f", street furniture p={options['furniture_p']}" if options.get("furniture_p") else ""
+            what = f"synthetic (generator {options.get('generator', 'v1')}{layout}{glass}{mirrors}{furniture})"
         else:
             what = f"{name} {entry['root']}" if entry.get("root") else name
             names = (entry.get("options") or {}).get("names")

@@ -1,52 +1,28 @@
 """The driving layout (``layout="driving"``): a street seen from a car-mounted stereo camera.
 
-A pinhole pair (focal length ``f`` px, baseline :data:`BASELINE` m, principal point on the horizon
-row, optical axis along the road) sees a world point ``(X, Y, Z)`` (lateral, down, ahead; metres) at
-``x = cx + f·X/Z``, ``y = horizon + f·Y/Z`` with disparity ``d = f·B/Z``. Every surface is one of
-three planes, so its disparity is exactly affine in the left image, as :class:`~.scene.Layer` needs:
-
-* the ground ``Y = h`` (camera height): ``d = B·(y − horizon)/h``, linear in the row below the
-  horizon, up to the drawn disparity at the bottom row (35–100 % of the range);
-* vertical faces along the road (facades, fences, hedges, vehicle sides) at ``X = X₀``:
-  ``d = B·(x − cx)/X₀``, linear in x towards the vanishing point;
-* faces across the road (vehicle rears, poles, signs, tree crowns, a far skyline) at ``Z = Z₀``:
-  constant ``d = f·B/Z₀``.
-
-The sky is the background at a near-zero disparity. Textures are painted in each surface's own
-metric coordinates (:mod:`.street_paint`), so markings and windows foreshorten as they should.
+The camera and the planes every surface lies on are :mod:`.street`'s: the ground, faces along the
+road and faces across it. Here they make a street: the ground up to the drawn disparity at the
+bottom row (35–100 % of the range), the sky as the background at a near-zero disparity, facades,
+fences, hedges and parked cars along both sides, vehicles in the lanes, poles with signs, trees and,
+optionally, street furniture on the sidewalks (:mod:`.street_furniture`).
 """
 from __future__ import annotations
-
-from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 
 from .layout_v1 import disparity_limits
-from .scene import Layer, Reflection, StereoScene
+from .scene import Layer, StereoScene
 from .shapes import Blob, Everywhere, Polygon, Shape
-from .street_paint import (image_texture, muted, octave_noise, paint_facade, paint_fence, paint_interior,
-                           paint_mirrored_world, paint_road, paint_sky, paint_vegetation, paint_vehicle,
-                           pixel_footprint, blend, colorize)
-from .texture import Texture
+from .street import (BASELINE, Mirror, Street, cross_face, cross_polygon, painted_layer, random_depth, upright,
+                     vertical_face)
+from .street_furniture import furniture
+from .street_paint import (blend, colorize, image_texture, muted, octave_noise, paint_facade, paint_fence,
+                           paint_interior, paint_metal, paint_mirrored_world, paint_road, paint_sky,
+                           paint_vegetation, paint_vehicle)
 
-BASELINE = 0.54  # m, KITTI's
 N_VEHICLES = (2, 10)
 N_POLES = (3, 12)
 POLE_WIDTH_PX = (1.0, 8.0)
-
-Painter = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-
-
-@dataclass(frozen=True)
-class Mirror:
-    """How a vehicle mirrors the street: the reflectance of its glass and of its paint, how far
-    behind its faces the mirrored world appears (its disparity, a fraction of a face's smallest) and
-    the painter of that world in image pixels (columns ``[1, W]``, rows ``[H, 1]``)."""
-
-    reflectance: tuple[float, float]
-    disparity_fraction: float
-    world: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def random_mirror(rng: np.random.Generator) -> Mirror:
@@ -54,128 +30,6 @@ def random_mirror(rng: np.random.Generator) -> Mirror:
     convex car body images the sky and the tree crowns above it just behind its surface)."""
     reflectance = (float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.05, 0.3)))
     return Mirror(reflectance, float(rng.uniform(0.0, 0.6)), lambda xs, ys: paint_mirrored_world(rng, xs, ys))
-
-
-@dataclass(frozen=True)
-class Street:
-    """The camera of a driving scene: image size, focal length (px), principal point column
-    ``cx``, horizon row, camera height above the ground (m) and the scene's disparity limits."""
-
-    height: int
-    width: int
-    focal: float
-    cx: float
-    horizon: float
-    camera_height: float
-    low: float
-    high: float
-
-    def depth_of(self, disparity: float) -> float:
-        """Distance ahead (m) at which a point has ``disparity``."""
-        return self.focal * BASELINE / disparity
-
-    def nearest(self) -> float:
-        """The nearest depth the scene allows (disparity at most ``high``)."""
-        return self.depth_of(self.high)
-
-    def project(self, lateral: np.ndarray, up: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Left-image points ``[K, 2]`` of world points ``up`` metres above the ground."""
-        lateral, up, depth = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, np.float64)) for v in (lateral, up, depth)))
-        x = self.cx + self.focal * lateral / depth
-        y = self.horizon + self.focal * (self.camera_height - up) / depth
-        return np.stack([x, y], axis=1)
-
-    def pixel_box(self, box: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray] | None:
-        """Pixel-centre columns ``xs`` ``[1, W]`` and rows ``ys`` ``[H, 1]`` of ``box`` within what
-        either view can see of the left frame (``0 ≤ x < W + high``); None where that is empty."""
-        x0, x1 = max(np.floor(box[0]), -1.0), min(np.ceil(box[2]), self.width + self.high + 1)
-        y0, y1 = max(np.floor(box[1]), -1.0), min(np.ceil(box[3]), self.height + 1.0)
-        if x1 < x0 or y1 < y0:
-            return None
-        # At least 2×2 samples: a pixel footprint needs neighbours.
-        x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
-        ys, xs = np.ogrid[y0:y1 + 1, x0:x1 + 1]
-        return xs.astype(np.float64), ys.astype(np.float64)
-
-
-def _painted_layer(street: Street, shape: Shape, plane: tuple[float, float, float], painter: Painter,
-                   coordinates: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
-                   mirror: Mirror | None = None) -> Layer | None:
-    """A layer whose texture is ``painter`` applied to the surface ``coordinates`` of each pixel of
-    the shape's bounding box (a fourth channel the painter returns is the layer's opacity, a fifth
-    the strength of ``mirror``'s reflection there). ``coordinates`` get the box's columns ``[1, W]``
-    and rows ``[H, 1]``, so a coordinate that varies along one image axis only stays a row or a
-    column (far less work)."""
-    grid = street.pixel_box(shape.bbox())
-    if grid is None:
-        return None
-    xs, ys = grid
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u, v = coordinates(xs, ys)
-    u, v = np.nan_to_num(u, posinf=1e6, neginf=-1e6), np.nan_to_num(v, posinf=1e6, neginf=-1e6)
-    footprint = pixel_footprint(u, v)
-    painted = painter(u, v, footprint)
-
-    def glue(channels: np.ndarray) -> Texture:
-        return image_texture(np.clip(np.broadcast_to(channels, (*footprint.shape, channels.shape[-1])), 0, 1),
-                             xs[0, 0], ys[0, 0])
-
-    texture = glue(painted[..., :3])
-    if painted.shape[-1] == 3:
-        return Layer(shape, plane, texture)
-    opacity = glue(painted[..., 3:4]) if mirror is None or np.any(painted[..., 3] < 1) else None
-    layer = Layer(shape, plane, texture, opacity=opacity)
-    if mirror is None:
-        return layer
-    mirrored_disparity = mirror.disparity_fraction * max(layer.disparity_range(shape.bbox())[0], 0.0)
-    reflection = Reflection(glue(mirror.world(xs, ys)), glue(painted[..., 4:5]), mirrored_disparity)
-    return replace(layer, reflection=reflection)
-
-
-def vertical_face(street: Street, lateral: float, bottom: float, top: list[tuple[float, float]],
-                  painter: Painter, mirror: Mirror | None = None) -> Layer | None:
-    """A face along the road at ``lateral`` metres, from ``bottom`` metres above the ground up to
-    the outline ``top`` (``(depth, height)`` points, ordered by depth); painted over (distance
-    ahead, height), mirroring as ``mirror`` says (:func:`_painted_layer`). None where it is nearer
-    than the scene allows or invisible."""
-    top = [(depth, height) for depth, height in top if depth >= street.nearest()]
-    # Right of the camera the face must turn less than 1 px of disparity per px (exact inverse mapping).
-    if len(top) < 2 or 0 <= lateral <= 1.2 * BASELINE:
-        return None
-    depths = np.array([p[0] for p in top])
-    outline = np.concatenate([
-        street.project(lateral, bottom, depths[[0, -1]]),
-        street.project(lateral, np.array([p[1] for p in top[::-1]]), depths[::-1]),
-    ])
-    slope = BASELINE / lateral
-    plane = (slope, 0.0, -street.cx * slope)
-
-    def coordinates(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        depth = street.focal * lateral / (xs - street.cx)
-        return depth, street.camera_height - (ys - street.horizon) * depth / street.focal
-
-    return _painted_layer(street, Polygon(outline), plane, painter, coordinates, mirror)
-
-
-def cross_face(street: Street, depth: float, shape: Shape, painter: Painter,
-               mirror: Mirror | None = None) -> Layer | None:
-    """A face across the road at ``depth`` metres with ``shape`` in the left image, painted over
-    (lateral, height) metres, mirroring as ``mirror`` says. None where nearer than the scene allows."""
-    if depth < street.nearest():
-        return None
-
-    def coordinates(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        lateral = (xs - street.cx) * depth / street.focal
-        return lateral, street.camera_height - (ys - street.horizon) * depth / street.focal
-
-    return _painted_layer(street, shape, (0.0, 0.0, street.focal * BASELINE / depth), painter, coordinates, mirror)
-
-
-def cross_polygon(street: Street, depth: float, points: list[tuple[float, float]], painter: Painter,
-                  mirror: Mirror | None = None) -> Layer | None:
-    """:func:`cross_face` with a polygon of ``(lateral, height)`` points in metres."""
-    lateral, up = np.array(points, np.float64).T
-    return cross_face(street, depth, Polygon(street.project(lateral, up, depth)), painter, mirror)
 
 
 def _ground(rng: np.random.Generator, street: Street, sky_disparity: float, edges: tuple[float, float],
@@ -192,7 +46,7 @@ def _ground(rng: np.random.Generator, street: Street, sky_disparity: float, edge
         return (xs - street.cx) * depth / street.focal, depth
 
     painter = lambda u, v, fp: paint_road(rng, u, v, fp, edges, lane_width)  # noqa: E731
-    return _painted_layer(street, shape, (0.0, slope, -street.horizon * slope), painter, coordinates)
+    return painted_layer(street, shape, (0.0, slope, -street.horizon * slope), painter, coordinates)
 
 
 def _skyline(rng: np.random.Generator, street: Street, sky_color: np.ndarray) -> Layer | None:
@@ -307,20 +161,13 @@ def interior(rng: np.random.Generator, street: Street, across: tuple[float, floa
     return layers
 
 
-def _upright(lateral: float, width: float, height: float) -> list[tuple[float, float]]:
-    """The ``(lateral, height)`` corners of an upright ``width`` × ``height`` rectangle standing on the
-    ground, centred at ``lateral`` (a pole, a trunk)."""
-    return [(lateral - width / 2, 0.0), (lateral + width / 2, 0.0), (lateral + width / 2, height),
-            (lateral - width / 2, height)]
-
-
 def pole(rng: np.random.Generator, street: Street, lateral: float, depth: float) -> list[Layer]:
     """A pole 1–8 px wide in the image, with a sign on top half of the time."""
     width = rng.uniform(*POLE_WIDTH_PX) * depth / street.focal
     height = rng.uniform(2.5, 8.0)
     gray = muted(rng, 0.2, 0.8, 0.1)
-    shaft = lambda u, v, fp: colorize(0.8 + 0.4 * octave_noise(rng, u * 20, v, fp * 20, cell=1.0, octaves=3), gray)  # noqa: E731
-    layers = [cross_polygon(street, depth, _upright(lateral, width, height), shaft)]
+    shaft = lambda u, v, fp: paint_metal(rng, u, v, fp, gray)  # noqa: E731
+    layers = [cross_polygon(street, depth, upright(lateral, width, height), shaft)]
     if rng.random() < 0.5:
         size = rng.uniform(0.4, 1.0)
         face, rim = muted(rng, 0.5, 1.0, 1.0), muted(rng, 0.6, 1.0, 0.1)
@@ -348,7 +195,7 @@ def tree(rng: np.random.Generator, street: Street, lateral: float, depth: float)
     trunk_width, crown = rng.uniform(0.15, 0.5), rng.uniform(1.5, 4.0)
     top = rng.uniform(3, 8)
     bark = muted(rng, 0.15, 0.4, 0.3)
-    trunk = cross_polygon(street, depth, _upright(lateral, trunk_width, top),
+    trunk = cross_polygon(street, depth, upright(lateral, trunk_width, top),
                           lambda u, v, fp: colorize(0.7 + 0.6 * octave_noise(rng, u * 8, v, fp * 8, 0.5), bark))
     crown_depth = depth - 0.1
     x, y = street.project(lateral, top + crown * 0.5, crown_depth)[0]
@@ -372,20 +219,22 @@ def random_street(rng: np.random.Generator, size: tuple[int, int], max_disp: flo
 def random_driving_scene(rng: np.random.Generator, size: tuple[int, int], max_disp: float = 192,
                          n_objects: tuple[int, int] = N_VEHICLES, n_thin: tuple[int, int] = N_POLES,
                          low_texture_p: float | None = None, see_through_p: float = 0.0,
-                         reflection_p: float = 0.0) -> StereoScene:
+                         reflection_p: float = 0.0, furniture_p: float = 0.0) -> StereoScene:
     """A street of ``size`` (H, W): :func:`driving_scene` of a :func:`random_street` (``n_objects``
-    vehicles, ``n_thin`` poles, ``see_through_p`` and ``reflection_p`` see :func:`vehicle`;
-    ``low_texture_p`` is a clutter option without effect here)."""
-    return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin, see_through_p, reflection_p)
+    vehicles, ``n_thin`` poles, ``see_through_p`` and ``reflection_p`` see :func:`vehicle`,
+    ``furniture_p`` :func:`driving_scene`; ``low_texture_p`` is a clutter option without effect here)."""
+    return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin, see_through_p, reflection_p,
+                         furniture_p)
 
 
 def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int, int] = N_VEHICLES,
                   n_thin: tuple[int, int] = N_POLES, see_through_p: float = 0.0,
-                  reflection_p: float = 0.0) -> StereoScene:
+                  reflection_p: float = 0.0, furniture_p: float = 0.0) -> StereoScene:
     """Sky, an optional skyline, the road with its lanes, both sides of the street (facades, fences,
     hedges, parked cars, trees), vehicles in the lanes and poles with signs (module doc); each vehicle's
     windows see-through with probability ``see_through_p``, its glass and paint mirroring with
-    probability ``reflection_p`` (:func:`vehicle`)."""
+    probability ``reflection_p`` (:func:`vehicle`), and each sidewalk with street furniture (bollards,
+    railings, people: :func:`~.street_furniture.furniture`) with probability ``furniture_p``."""
     sky_disparity = float(rng.uniform(street.low * 0.1, 0.6))
     sky_image = paint_sky(rng, street.height + 2, int(street.width + street.high + 4), street.horizon)
     layers = [Layer(Everywhere(), (0.0, 0.0, sky_disparity), image_texture(sky_image, -1.0, -1.0))]
@@ -401,20 +250,17 @@ def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int
         layers += _side(rng, street, side, edge, far)
         for _ in range(int(rng.integers(0, 6)) if rng.random() < 0.6 else 0):
             lateral = edge - side * rng.uniform(0.9, 1.2)
-            layers += vehicle(rng, street, lateral, _depth(rng, street, 0.8), see_through_p, reflection_p)
+            layers += vehicle(rng, street, lateral, random_depth(rng, street, 0.8), see_through_p, reflection_p)
         for _ in range(int(rng.integers(0, 5)) if rng.random() < 0.5 else 0):
-            layers += tree(rng, street, edge + side * rng.uniform(0.5, 2.0), _depth(rng, street, 0.9))
+            layers += tree(rng, street, edge + side * rng.uniform(0.5, 2.0), random_depth(rng, street, 0.9))
+        if furniture_p and rng.random() < furniture_p:
+            layers += furniture(rng, street, side, edge)
     for _ in range(int(rng.integers(n_objects[0], n_objects[1] + 1))):
         lane = edges[0] + lane_width * (int(rng.integers(lanes)) + 0.5 + rng.uniform(-0.15, 0.15))
-        layers += vehicle(rng, street, lane, _depth(rng, street, 0.7), see_through_p, reflection_p)
+        layers += vehicle(rng, street, lane, random_depth(rng, street, 0.7), see_through_p, reflection_p)
     for _ in range(int(rng.integers(n_thin[0], n_thin[1] + 1))):
         side = rng.choice([-1, 1])
         edge = edges[0] if side < 0 else edges[1]
-        layers += pole(rng, street, edge + side * rng.uniform(0.2, 2.0), _depth(rng, street, 0.95))
+        layers += pole(rng, street, edge + side * rng.uniform(0.2, 2.0), random_depth(rng, street, 0.95))
     return StereoScene(tuple(layer for layer in layers if layer is not None), street.height, street.width)
 
-
-def _depth(rng: np.random.Generator, street: Street, reach: float) -> float:
-    """A depth whose disparity is log-uniform between 2 px and ``reach`` of the range (as many
-    objects within 4–8 px as within 40–80 px: most of a street is far away)."""
-    return street.depth_of(float(np.exp(rng.uniform(np.log(2.0), np.log(max(2.5, reach * street.high))))))

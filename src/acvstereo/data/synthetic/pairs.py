@@ -48,6 +48,7 @@ def random_scene(
     layout: str = "clutter",
     see_through_p: float = 0.0,
     reflection_p: float = 0.0,
+    furniture_p: float = 0.0,
 ) -> StereoScene:
     """A random scene of ``size`` (H, W) with disparities below ``max_disp`` (and 0.6·W).
 
@@ -57,7 +58,8 @@ def random_scene(
     ``generator="v1"`` reproduces the original scenes. ``layout``: v2's ``"clutter"`` or
     ``"driving"`` (a street seen from a car, :mod:`.driving`). ``see_through_p`` (driving layout):
     the probability that a vehicle's windows show what is behind them, as real car glass does;
-    ``reflection_p`` (driving layout): that its glass and paint mirror a world behind them.
+    ``reflection_p`` (driving layout): that its glass and paint mirror a world behind them;
+    ``furniture_p`` (driving layout): that a sidewalk has street furniture (bollards, railings, people).
     """
     _check_generator(generator)
     if layout not in LAYOUTS:
@@ -65,7 +67,8 @@ def random_scene(
     if generator == "v1" and layout != "clutter":
         raise ValueError("layout is an option of generator='v2' (v1 has only its original clutter)")
     for name, value, what in (("see_through_p", see_through_p, "the windows of its vehicles"),
-                              ("reflection_p", reflection_p, "the glass and paint of its vehicles")):
+                              ("reflection_p", reflection_p, "the glass and paint of its vehicles"),
+                              ("furniture_p", furniture_p, "the furniture of its sidewalks")):
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
         if value and layout != "driving":
@@ -73,7 +76,7 @@ def random_scene(
     counts = {key: value for key, value in (("n_objects", n_objects), ("n_thin", n_thin)) if value is not None}
     if layout == "driving":
         return random_driving_scene(rng, size, max_disp, low_texture_p=low_texture_p, see_through_p=see_through_p,
-                                    reflection_p=reflection_p, **counts)
+                                    reflection_p=reflection_p, furniture_p=furniture_p, **counts)
     make = random_scene_v1 if generator == "v1" else random_scene_v2
     return make(rng, size, max_disp, low_texture_p=low_texture_p, **counts)
 

@@ -192,6 +192,12 @@ def paint_vegetation(rng: np.random.Generator, u: np.ndarray, v: np.ndarray, foo
     return colorize(shade, green)
 
 
+def paint_metal(rng: np.random.Generator, u: np.ndarray, v: np.ndarray, footprint: np.ndarray, gray: np.ndarray,
+                grain: float = 20.0) -> np.ndarray:
+    """A painted post or bar: ``gray`` with fine streaks along ``v`` (``grain`` of them per metre of ``u``)."""
+    return colorize(0.8 + 0.4 * octave_noise(rng, u * grain, v, footprint * grain, cell=1.0, octaves=3), gray)
+
+
 def paint_fence(rng: np.random.Generator, along: np.ndarray, up: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """A fence or low wall: vertical slats or panels over a darker backing."""
     backing = colorize(0.6 + 0.4 * octave_noise(rng, along, up, footprint, cell=1.0, octaves=4), muted(rng, 0.1, 0.4))
