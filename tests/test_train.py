@@ -64,7 +64,8 @@ from acvstereo.train.lineage import describe_training_data, read_run_records, ru
 from acvstereo.train.averaging import build_weight_average
 from acvstereo.train.rng import capture_rng, restore_rng
 from acvstereo.train.schedule import lr_at_epoch, lr_at_step
-from acvstereo.train.trainer import Progress, Trainer, find_resume_checkpoint, run_training
+from acvstereo.train.progress import Progress, find_resume_checkpoint
+from acvstereo.train.trainer import Trainer, run_training
 from acvstereo.train.validation import padded_prediction, validation_metrics
 
 HELPER_SOURCE = '''

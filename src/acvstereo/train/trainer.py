@@ -17,7 +17,7 @@ import itertools
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
@@ -52,84 +52,18 @@ from ..distributed import (
     shutdown_distributed,
 )
 from .distributed import ResumableDistributedSampler, unwrap_model, wrap_model
+from .freezing import freeze_parameters, set_training_modes
 from .lineage import describe_training_data
 from .losses import default_loss_weights, multi_output_loss
 from .observe import DataWait, RunLog, format_epoch_summary
+from .progress import BEST, LAST, Progress, find_resume_checkpoint, selection_score
 from .rng import capture_rng, restore_rng, seed_everything
 from .schedule import lr_at_epoch, lr_at_step
 from .validation import validation_metrics
 
-__all__ = ["Progress", "Trainer", "find_resume_checkpoint", "run_training", "selection_score"]
+__all__ = ["Trainer", "run_training"]
 
-LAST = "last.ckpt"
-BEST = "best.ckpt"
 AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
-
-
-@dataclass
-class Progress:
-    """Where a run is: ``batch`` batches of epoch ``epoch`` of stage ``stage`` are done;
-    ``best_score``: the stage's best selection score so far (what ``best.ckpt`` holds)."""
-
-    stage: int = 0
-    epoch: int = 0
-    batch: int = 0
-    global_step: int = 0
-    best_score: float = math.inf
-    weights_stage: int = -1  # the stage whose training produced the weights (-1: none yet)
-
-    @classmethod
-    def from_state(cls, state: Mapping[str, Any]) -> Progress:
-        """The progress a checkpoint saved; older checkpoints name the best score ``best_epe``."""
-        state = dict(state)
-        if "best_epe" in state:
-            state["best_score"] = state.pop("best_epe")
-        return cls(**state)
-
-
-def selection_score(validation: Mapping[str, Mapping[str, float]], labels: Sequence[str], metric: str) -> float:
-    """The mean of ``metric`` over the validation sets ``labels`` (lower is better); NaN if any is
-    NaN or missing, so that such a validation never selects."""
-    values = [validation.get(label, {}).get(metric, math.nan) for label in labels]
-    return sum(values) / len(values)
-
-
-def find_resume_checkpoint(resume: str | None, out_dir: Path) -> Path | None:
-    """The checkpoint ``--resume`` names: a path, ``auto`` (``OUT/last.ckpt`` if present) or None."""
-    if resume is None:
-        return None
-    if resume == "auto":
-        last = out_dir / LAST
-        return last if last.is_file() else None
-    path = Path(resume)
-    if not path.is_file():
-        raise CheckpointError(f"--resume: checkpoint not found: {path}")
-    return path
-
-
-def _freeze_batchnorm(model: nn.Module) -> None:
-    """BatchNorm in eval mode: running statistics instead of batch statistics (weights still learn)."""
-    for module in model.modules():
-        if isinstance(module, nn.modules.batchnorm._BatchNorm):
-            module.eval()
-
-
-def _freeze_parameters(model: nn.Module, names: Sequence[str]) -> None:
-    """No gradients for the parameters of the submodules ``names`` of ``model``: autograd then skips
-    their backward wherever nothing before them trains (the backbone's first blocks)."""
-    for name in names:
-        for parameter in model.get_submodule(name).parameters():
-            parameter.requires_grad_(False)
-
-
-def _set_training_modes(train_model: nn.Module, config: TrainConfig) -> None:
-    """Train mode, then eval mode for what ``config`` keeps frozen: every BatchNorm with
-    ``freeze_bn``, the ``frozen_modules`` whole."""
-    train_model.train()
-    if config.freeze_bn:
-        _freeze_batchnorm(train_model)
-    for name in config.frozen_modules:
-        unwrap_model(train_model).get_submodule(name).eval()
 
 
 def _load_matching(model: nn.Module, state: dict[str, torch.Tensor]) -> None:
@@ -269,7 +203,7 @@ class Trainer:
             _load_matching(model, self.carried_state)
         elif self.config.init_checkpoint:
             load_checkpoint(model, init_checkpoint_path(self.config), strict=False)
-        _freeze_parameters(model, self.config.frozen_modules)
+        freeze_parameters(model, self.config.frozen_modules)
         return model, same_stage
 
     # ------------------------------------------------------------------ stages and epochs
@@ -347,7 +281,7 @@ class Trainer:
         stage = self.config.stages[0]
         model, _ = self._build_model(0)
         train_model = wrap_model(model, self.context, sync_bn=self.config.sync_bn)
-        _set_training_modes(train_model, self.config)
+        set_training_modes(train_model, self.config)
         optimizer, scaler = self._optimizer(train_model, stage)
         weights = self._loss_weights(stage, model)
         self.train_set.set_epoch(0, 0)
@@ -360,7 +294,7 @@ class Trainer:
         from tqdm import tqdm
 
         config, stage = self.config, self.config.stages[stage_index]
-        _set_training_modes(train_model, config)
+        set_training_modes(train_model, config)
         run_epoch = sum(s.epochs for s in config.stages[:stage_index]) + epoch
         self.train_set.set_epoch(stage_index, epoch)
         self.sampler.set_position(run_epoch, self.progress.batch * self.rank_batch)
