@@ -48,11 +48,10 @@ def railing(rng: np.random.Generator, street: Street, lateral: float, start: flo
     painter = lambda u, v, fp: paint_metal(rng, u, v, fp, gray)  # noqa: E731
     layers = [cross_polygon(street, float(depth), upright(lateral, thickness, height), painter)
               for depth in np.arange(start, start + length + 1e-9, spacing)]
-    end = start + length
+    # The bars 2 cm in front of the posts, on the road's side.
+    bars_at, end = lateral - np.sign(lateral) * 0.02, start + length
     for level in (height, rng.uniform(0.4, 0.6))[:int(rng.integers(1, 3))]:
-        # The bar 2 cm in front of the posts, on the road's side.
-        side = lateral - np.sign(lateral) * 0.02
-        layers.append(vertical_face(street, side, level - thickness, [(start, level), (end, level)], painter))
+        layers.append(vertical_face(street, bars_at, level - thickness, [(start, level), (end, level)], painter))
     return [layer for layer in layers if layer is not None]
 
 
