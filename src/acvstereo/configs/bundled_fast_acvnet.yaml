@@ -62,6 +62,9 @@
 # restart) the one change: the driving scenes get street furniture on 80 % of their sidewalks
 # (furniture_p 0.8: rows of bollards, railings, people; docs/synthetic.md); lr, mix and all else
 # unchanged, the run continues from its last checkpoint (optimiser and moving average kept).
+# Result (bad-2 at 1,250 / 1,500 / 1,750, Middlebury / ETH3D / KITTI / Motorcycle): 12.82 / 6.01 / 8.19 /
+# 10.20, 12.76 / 6.17 / 8.17 / 10.25, 12.54 / 5.89 / 8.26 / 10.32; selection 9.00, 9.03, 8.90 (best,
+# exported: 12,700 steps in all); the synthetic streets (no furniture in them) 16.1, 15.5, 14.9.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
