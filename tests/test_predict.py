@@ -13,7 +13,8 @@ import acvstereo
 from acvstereo.checkpoint import CheckpointError, save_checkpoint
 from acvstereo.errors import AcvStereoError, InputError
 from acvstereo.geometry import intrinsics_matrix
-from acvstereo.predict import IMAGENET_MEAN, IMAGENET_STD, Prediction, StereoMatcher, bundled_checkpoint
+from acvstereo.predict import (IMAGENET_MEAN, IMAGENET_STD, Prediction, StereoMatcher, bundled_checkpoint,
+                               resized_disparity)
 
 from predict_fixtures import MODEL, checkpoint, one_thread  # noqa: F401  (fixtures)
 
@@ -355,3 +356,13 @@ def test_non_finite_network_output_is_a_clear_error(matcher):
     with network_replaced(matcher, NaNModel(matcher.input_multiple)):
         with pytest.raises(AcvStereoError, match="produced non-finite disparities"):
             matcher.predict(image, image)
+
+
+def test_resized_disparity_rescales_values_to_the_new_width():
+    plane = torch.arange(8.0).repeat(2, 3, 1)  # [2, 3, 8]: disparity equal to the column
+    doubled = resized_disparity(plane, (6, 16))
+    assert doubled.shape == (2, 6, 16)
+    # Bilinear between the columns' centres, values in the new width's pixels (x2).
+    assert torch.allclose(doubled[0, 0, 1:-1], (torch.arange(1, 15) - 0.5) / 2 * 2)
+    assert resized_disparity(plane, (3, 8)) is plane
+

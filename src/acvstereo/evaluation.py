@@ -30,7 +30,6 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
@@ -40,7 +39,7 @@ from .data.transforms import BottomRightCrop, Normalize, PadToMultiple, PadTopRi
 from .distributed import DistributedContext, barrier, gather_objects, shard, shard_size
 from .errors import InputError
 from .io import write_disparity
-from .predict import resized_images, scaled_size
+from .predict import resized_disparity, resized_images, scaled_size
 
 __all__ = ["Protocol", "PROTOCOLS", "prepare_inputs", "predict_disparity", "image_tally",
            "EvaluationResult", "evaluate", "prediction_path"]
@@ -173,13 +172,7 @@ def prepare_inputs(
         padded_left, padded_right, _, _ = normalize(*pad(left, right, placeholder, placeholder > 0))
 
     def restore(output: torch.Tensor) -> torch.Tensor:
-        output = pad.unpad(output, *scaled)
-        if scaled == (height, width):
-            return output
-        # as StereoMatcher restores a prediction: bilinear, values in the ground truth's pixels
-        full = F.interpolate(output.reshape(-1, 1, *scaled), size=(height, width), mode="bilinear",
-                             align_corners=False) * (width / scaled[1])
-        return full.reshape(*output.shape[:-2], height, width)
+        return resized_disparity(pad.unpad(output, *scaled), (height, width))
 
     return padded_left, padded_right, disparity, valid, restore
 

@@ -31,7 +31,7 @@ from .registry import create_model, model_entry
 from .visualize import colorize
 
 __all__ = ["StereoMatcher", "Prediction", "DisparityRangeWarning", "bundled_checkpoint", "normalized_input",
-           "resized_images", "scaled_size", "range_warning", "expected_disparity", "fitting_scale",
+           "resized_images", "resized_disparity", "scaled_size", "range_warning", "expected_disparity", "fitting_scale",
            "DEFAULT_MODEL", "IMAGENET_MEAN", "IMAGENET_STD", "MIN_SIDE"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -78,6 +78,16 @@ def resized_images(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
         return images
     shrinking = size[0] < images.shape[-2]
     return F.interpolate(images, size=size, mode="bilinear", align_corners=False, antialias=shrinking)
+
+
+def resized_disparity(disparity: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """A disparity map ``[..., h, w]`` matched at another size brought to ``size``: bilinear, its values
+    rescaled to the pixels of the new width; unchanged at its own size."""
+    if tuple(disparity.shape[-2:]) == tuple(size):
+        return disparity
+    flat = disparity.reshape(-1, 1, *disparity.shape[-2:])
+    resized = F.interpolate(flat, size=size, mode="bilinear", align_corners=False) * (size[1] / disparity.shape[-1])
+    return resized.reshape(*disparity.shape[:-2], *size)
 
 
 def normalized_input(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -413,9 +423,8 @@ class StereoMatcher:
             hint = " (fp16 overflowed: use precision='bf16' or 'fp32')" if self.precision == "fp16" else ""
             raise AcvStereoError(f"{self.model_name} produced non-finite disparities{hint}")
         top = left.shape[-2] - scaled[0]
-        maps = torch.stack([disparity, confidence], 1).float()[:, :, top:, : scaled[1]]
-        height, width = pairs[0][0].shape[:2]
-        if (height, width) != scaled:
-            maps = F.interpolate(maps, size=(height, width), mode="bilinear", align_corners=False)
-            maps[:, 0] *= width / scaled[1]
-        return maps[:, 0].cpu().numpy(), maps[:, 1].clamp(0, 1).cpu().numpy()
+        disparity, confidence = (m.float()[:, top:, : scaled[1]] for m in (disparity, confidence))
+        size = pairs[0][0].shape[:2]
+        if tuple(size) != scaled:
+            confidence = F.interpolate(confidence[:, None], size=size, mode="bilinear", align_corners=False)[:, 0]
+        return resized_disparity(disparity, size).cpu().numpy(), confidence.clamp(0, 1).cpu().numpy()
