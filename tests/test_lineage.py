@@ -96,6 +96,11 @@ def test_training_data_mix_is_described_by_share_and_source():
         "100 % synthetic (generator v2, driving layout, see-through windows p=0.8, reflective vehicles p=0.5)"
     glass[0]["options"] = {"generator": "v2", "layout": "driving", "furniture_p": 0.8}
     assert describe_training_data(glass) == "100 % synthetic (generator v2, driving layout, street furniture p=0.8)"
+    glass[0]["options"] = {"generator": "v2", "layout": "driving", "photo_p": 0.5}
+    assert describe_training_data(glass) == "100 % synthetic (generator v2, driving layout, photo textures p=0.5)"
+    glass[0]["options"]["photo_dir"] = "photos"
+    assert describe_training_data(glass) == \
+        "100 % synthetic (generator v2, driving layout, photo textures p=0.5 from photos)"
     assert describe_training_data([{"name": "synthetic", "weight": None, "options": {}}]) == \
         "100 % synthetic (generator v1)"
     one_frame = [{"name": "folder", "root": "real", "weight": 0.95, "options": {"exclude": ["a"]}},

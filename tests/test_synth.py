@@ -54,7 +54,8 @@ def test_synth_refuses_to_overwrite(tmp_path, capsys):
 @pytest.mark.parametrize("bad", [["--n", "0"], ["--size", "4x4"], ["--max-disp", "-1"], ["--see-through", "0.5"],
                                  ["--layout", "driving", "--see-through", "2"], ["--reflections", "0.5"],
                                  ["--layout", "driving", "--reflections", "-1"], ["--furniture", "0.5"],
-                                 ["--layout", "driving", "--furniture", "1.5"]])
+                                 ["--layout", "driving", "--furniture", "1.5"], ["--photos", "0.5"],
+                                 ["--layout", "driving", "--photos", "2"]])
 def test_synth_rejects_bad_options(tmp_path, capsys, bad):
     assert main(["synth", "--out", str(tmp_path / "x"), *bad]) == 2
     assert capsys.readouterr().err.count("\n") == 1

@@ -245,7 +245,8 @@ def test_see_through_and_reflections_are_off_by_default_and_combine():
 
 @pytest.mark.parametrize("option, what", [("see_through_p", "the windows of its vehicles"),
                                           ("reflection_p", "the glass and paint of its vehicles"),
-                                          ("furniture_p", "the furniture of its sidewalks")])
+                                          ("furniture_p", "the furniture of its sidewalks"),
+                                          ("photo_p", "photographs on its surfaces")])
 def test_driving_options_are_validated_probabilities_of_the_driving_layout(option, what):
     rng = lambda: np.random.default_rng(5)  # noqa: E731
     with pytest.raises(ValueError, match=rf"{option} is an option of layout='driving' \({what}\)"):
@@ -259,7 +260,7 @@ def test_driving_options_are_validated_probabilities_of_the_driving_layout(optio
 
 
 @pytest.mark.parametrize("flag, option", [("--see-through", "see_through_p"), ("--reflections", "reflection_p"),
-                                          ("--furniture", "furniture_p")])
+                                          ("--furniture", "furniture_p"), ("--photos", "photo_p")])
 def test_synth_command_writes_streets_with_driving_options(tmp_path, flag, option):
     out = tmp_path / "streets"
     args = ["synth", "--out", str(out), "--n", "1", "--size", "96x320", "--seed", "4", "--layout", "driving",

@@ -15,6 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..data.synthetic import GENERATORS, LAYOUTS, SyntheticStereo
+from ..data.synthetic.photo_textures import photo_bank
 from ..errors import InputError
 from ..io import write_pfm, write_png_rgb
 
@@ -47,6 +48,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--furniture", type=float, default=0.0, metavar="P",
                         help="driving layout: the probability that a sidewalk has street furniture (rows of "
                              "bollards, railings, people: thin things in front of the street) (default 0)")
+    parser.add_argument("--photos", type=float, default=0.0, metavar="P",
+                        help="driving layout: the probability that a surface (not the sky) carries the detail "
+                             "of a photograph (default 0)")
+    parser.add_argument("--photo-dir", metavar="DIR",
+                        help="with --photos: the photographs to take (every image in DIR; default: "
+                             "scikit-image's bundled ones)")
     parser.add_argument("--no-photometric", action="store_true",
                         help="ideal cameras: no camera model (v2) or per-view jitter (v1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
@@ -82,15 +89,23 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--max-disp must be positive, got {args.max_disp}")
     for flag, value, what in (("--see-through", args.see_through, "the windows of its vehicles"),
                               ("--reflections", args.reflections, "the glass and paint of its vehicles"),
-                              ("--furniture", args.furniture, "the furniture of its sidewalks")):
+                              ("--furniture", args.furniture, "the furniture of its sidewalks"),
+                              ("--photos", args.photos, "photographs on its surfaces")):
         if not 0.0 <= value <= 1.0:
             raise InputError(f"{flag} must be a probability in [0, 1], got {value}")
         if value and args.layout != "driving":
             raise InputError(f"{flag} is an option of --layout driving ({what})")
+    if args.photo_dir is not None:
+        if not args.photos:
+            raise InputError("--photo-dir needs --photos P > 0 (the probability that a surface carries a photograph)")
+        try:
+            photo_bank(args.photo_dir)
+        except ValueError as error:
+            raise InputError(f"--photo-dir: {error}") from None
     dataset = SyntheticStereo(args.n, parse_size(args.size), args.seed, args.max_disp,
                               photometric=not args.no_photometric, generator=args.generator,
                               layout=args.layout, see_through_p=args.see_through, reflection_p=args.reflections,
-                              furniture_p=args.furniture)
+                              furniture_p=args.furniture, photo_p=args.photos, photo_dir=args.photo_dir)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")

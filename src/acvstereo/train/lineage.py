@@ -115,7 +115,10 @@ def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
             glass = f", see-through windows p={options['see_through_p']}" if options.get("see_through_p") else ""
             mirrors = f", reflective vehicles p={options['reflection_p']}" if options.get("reflection_p") else ""
             furniture = f", street furniture p={options['furniture_p']}" if options.get("furniture_p") else ""
-            what = f"synthetic (generator {options.get('generator', 'v1')}{layout}{glass}{mirrors}{furniture})"
+            photos = f", photo textures p={options['photo_p']}" if options.get("photo_p") else ""
+            photos += f" from {options['photo_dir']}" if photos and options.get("photo_dir") else ""
+            what = (f"synthetic (generator {options.get('generator', 'v1')}{layout}{glass}{mirrors}{furniture}"
+                    f"{photos})")
         else:
             what = f"{name} {entry['root']}" if entry.get("root") else name
             names = (entry.get("options") or {}).get("names")

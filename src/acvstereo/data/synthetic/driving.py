@@ -15,6 +15,7 @@ from .scene import Layer, StereoScene
 from .shapes import Blob, Everywhere, Polygon, Shape
 from .street import (BASELINE, Mirror, Street, cross_face, cross_polygon, painted_layer, random_depth, upright,
                      vertical_face)
+from .photo_textures import photo_bank, with_photo_textures
 from .street_furniture import furniture
 from .street_paint import (blend, colorize, image_texture, muted, octave_noise, paint_facade, paint_fence,
                            paint_interior, paint_metal, paint_mirrored_world, paint_road, paint_sky,
@@ -219,22 +220,28 @@ def random_street(rng: np.random.Generator, size: tuple[int, int], max_disp: flo
 def random_driving_scene(rng: np.random.Generator, size: tuple[int, int], max_disp: float = 192,
                          n_objects: tuple[int, int] = N_VEHICLES, n_thin: tuple[int, int] = N_POLES,
                          low_texture_p: float | None = None, see_through_p: float = 0.0,
-                         reflection_p: float = 0.0, furniture_p: float = 0.0) -> StereoScene:
+                         reflection_p: float = 0.0, furniture_p: float = 0.0, photo_p: float = 0.0,
+                         photos: tuple[np.ndarray, ...] | None = None) -> StereoScene:
     """A street of ``size`` (H, W): :func:`driving_scene` of a :func:`random_street` (``n_objects``
     vehicles, ``n_thin`` poles, ``see_through_p`` and ``reflection_p`` see :func:`vehicle`,
-    ``furniture_p`` :func:`driving_scene`; ``low_texture_p`` is a clutter option without effect here)."""
+    ``furniture_p``, ``photo_p`` and ``photos`` :func:`driving_scene`; ``low_texture_p`` is a clutter
+    option without effect here)."""
     return driving_scene(rng, random_street(rng, size, max_disp), n_objects, n_thin, see_through_p, reflection_p,
-                         furniture_p)
+                         furniture_p, photo_p, photos)
 
 
 def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int, int] = N_VEHICLES,
                   n_thin: tuple[int, int] = N_POLES, see_through_p: float = 0.0,
-                  reflection_p: float = 0.0, furniture_p: float = 0.0) -> StereoScene:
+                  reflection_p: float = 0.0, furniture_p: float = 0.0, photo_p: float = 0.0,
+                  photos: tuple[np.ndarray, ...] | None = None) -> StereoScene:
     """Sky, an optional skyline, the road with its lanes, both sides of the street (facades, fences,
     hedges, parked cars, trees), vehicles in the lanes and poles with signs (module doc); each vehicle's
     windows see-through with probability ``see_through_p``, its glass and paint mirroring with
     probability ``reflection_p`` (:func:`vehicle`), and each sidewalk with street furniture (bollards,
-    railings, people: :func:`~.street_furniture.furniture`) with probability ``furniture_p``."""
+    railings, people: :func:`~.street_furniture.furniture`) with probability ``furniture_p``; every
+    surface but the sky photo-textured with probability ``photo_p``
+    (:func:`~.photo_textures.with_photo_textures`, photographs ``photos``, None: the bundled ones).
+    The photos draw after everything else, so a scene's geometry does not depend on ``photo_p``."""
     sky_disparity = float(rng.uniform(street.low * 0.1, 0.6))
     sky_image = paint_sky(rng, street.height + 2, int(street.width + street.high + 4), street.horizon)
     layers = [Layer(Everywhere(), (0.0, 0.0, sky_disparity), image_texture(sky_image, -1.0, -1.0))]
@@ -262,5 +269,8 @@ def driving_scene(rng: np.random.Generator, street: Street, n_objects: tuple[int
         side = rng.choice([-1, 1])
         edge = edges[0] if side < 0 else edges[1]
         layers += pole(rng, street, edge + side * rng.uniform(0.2, 2.0), random_depth(rng, street, 0.95))
-    return StereoScene(tuple(layer for layer in layers if layer is not None), street.height, street.width)
+    layers = [layer for layer in layers if layer is not None]
+    if photo_p:
+        layers = layers[:1] + with_photo_textures(rng, layers[1:], photo_bank() if photos is None else photos, photo_p)
+    return StereoScene(tuple(layers), street.height, street.width)
 

@@ -1,7 +1,7 @@
 """Random scenes and stereo pairs from either generator: ``"v2"`` (default) or the original ``"v1"``."""
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -11,6 +11,7 @@ from .layout import random_scene_v2
 from .layout_v1 import random_scene_v1
 from .patterns import make_texture_v2
 from .patterns_v1 import make_texture_v1
+from .photo_textures import photo_bank
 from .scene import StereoScene
 from .texture import TEXTURE_SIZE
 
@@ -49,6 +50,9 @@ def random_scene(
     see_through_p: float = 0.0,
     reflection_p: float = 0.0,
     furniture_p: float = 0.0,
+    photo_p: float = 0.0,
+    photo_dir: str | None = None,
+    photo_exclude: Sequence[str] = (),
 ) -> StereoScene:
     """A random scene of ``size`` (H, W) with disparities below ``max_disp`` (and 0.6·W).
 
@@ -59,7 +63,10 @@ def random_scene(
     ``"driving"`` (a street seen from a car, :mod:`.driving`). ``see_through_p`` (driving layout):
     the probability that a vehicle's windows show what is behind them, as real car glass does;
     ``reflection_p`` (driving layout): that its glass and paint mirror a world behind them;
-    ``furniture_p`` (driving layout): that a sidewalk has street furniture (bollards, railings, people).
+    ``furniture_p`` (driving layout): that a sidewalk has street furniture (bollards, railings, people);
+    ``photo_p`` (driving layout): that a surface (not the sky) carries the detail of a photograph, one
+    of the images in ``photo_dir`` whose file stem is not in ``photo_exclude`` (None: scikit-image's
+    bundled photographs; :mod:`.photo_textures`).
     """
     _check_generator(generator)
     if layout not in LAYOUTS:
@@ -68,15 +75,20 @@ def random_scene(
         raise ValueError("layout is an option of generator='v2' (v1 has only its original clutter)")
     for name, value, what in (("see_through_p", see_through_p, "the windows of its vehicles"),
                               ("reflection_p", reflection_p, "the glass and paint of its vehicles"),
-                              ("furniture_p", furniture_p, "the furniture of its sidewalks")):
+                              ("furniture_p", furniture_p, "the furniture of its sidewalks"),
+                              ("photo_p", photo_p, "photographs on its surfaces")):
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
         if value and layout != "driving":
             raise ValueError(f"{name} is an option of layout='driving' ({what})")
+    if photo_dir is not None and not photo_p:
+        raise ValueError("photo_dir needs photo_p > 0 (the probability that a surface carries a photograph)")
     counts = {key: value for key, value in (("n_objects", n_objects), ("n_thin", n_thin)) if value is not None}
     if layout == "driving":
         return random_driving_scene(rng, size, max_disp, low_texture_p=low_texture_p, see_through_p=see_through_p,
-                                    reflection_p=reflection_p, furniture_p=furniture_p, **counts)
+                                    reflection_p=reflection_p, furniture_p=furniture_p, photo_p=photo_p,
+                                    photos=photo_bank(photo_dir, tuple(photo_exclude)) if photo_p else None,
+                                    **counts)
     make = random_scene_v1 if generator == "v1" else random_scene_v2
     return make(rng, size, max_disp, low_texture_p=low_texture_p, **counts)
 
