@@ -65,6 +65,15 @@
 # Result (bad-2 at 1,250 / 1,500 / 1,750, Middlebury / ETH3D / KITTI / Motorcycle): 12.82 / 6.01 / 8.19 /
 # 10.20, 12.76 / 6.17 / 8.17 / 10.25, 12.54 / 5.89 / 8.26 / 10.32; selection 9.00, 9.03, 8.90 (best,
 # exported: 12,700 steps in all); the synthetic streets (no furniture in them) 16.1, 15.5, 14.9.
+# Fifteenth session (same machine, resumed at step 1,800): at step 2,000 12.46 / 5.63 / 8.12 / 10.30,
+# selection 8.74 (best), streets 14.5: Middlebury and ETH3D still fall slowly, KITTI has stayed at
+# 8.1-8.3 through the furniture segment. The painted streets are clean and CG-like beside KITTI's
+# frames, and the KITTI errors sit where real texture misleads (a tree trunk 15 px wide, 6 px in
+# front of the hedge behind it, matched at the hedge along its whole width). So from step 2,000
+# (stated before the restart) the one change: the driving scenes get photo textures (photo_p 0.5:
+# every surface but the sky multiplied by the relative detail of a photograph, one of the left
+# images of the training pairs, the validation scenes excluded; docs/synthetic.md); geometry, lr,
+# mix and all else unchanged, the run continues from its step-2,000 checkpoint.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -92,7 +101,7 @@ train_data:
     vflip_p: 0.2
     camera_jitter: 1.0
     options:
-      exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
+      exclude: &validation [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
   - name: folder
@@ -113,7 +122,8 @@ train_data:
     crop: [256, 512]
     camera_jitter: 0.5
     options: {n: 100000, size: [320, 1024], max_disp: 192, seed: 1, generator: v2, layout: driving,
-              see_through_p: 0.8, furniture_p: 0.8}
+              see_through_p: 0.8, furniture_p: 0.8, photo_p: 0.5, photo_dir: ../shared/data/real_train/left,
+              photo_exclude: *validation}
 select: {metric: thres2, labels: [middlebury, eth3d, kitti]}
 val_data:
   - name: folder
