@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 
 from ..checkpoint import resolve_checkpoint
-from ..data.datasets import MIDDLEBURY_RESOLUTIONS
+from ..data.benchmarks import MIDDLEBURY_RESOLUTIONS
 from ..errors import InputError
 from ..evaluation import PROTOCOLS, evaluate
 from ..outputs import positive_number
