@@ -11,6 +11,7 @@ from PIL import Image
 from torch import nn
 
 from acvstereo.cli import main as cli_main
+from acvstereo.disparity_range import probe_scale
 from acvstereo.errors import InputError
 from acvstereo.predict import (DisparityRangeWarning, StereoMatcher, expected_disparity, fitting_scale,
                                range_warning, resized_images, scaled_size)
@@ -169,3 +170,9 @@ def test_scaled_size_and_resized_images():
         images, size=(20, 35), mode="bilinear", align_corners=False, antialias=True))
     torch.testing.assert_close(resized_images(images, (80, 140)), torch.nn.functional.interpolate(
         images, size=(80, 140), mode="bilinear", align_corners=False))
+
+
+def test_probe_scale_is_a_quarter_but_keeps_small_images_matchable():
+    assert probe_scale(1000, 2000) == 0.25
+    assert probe_scale(128, 512) == 0.5
+    assert probe_scale(40, 100) == 1.0
