@@ -87,7 +87,7 @@ def random_scene(
     if layout == "driving":
         return random_driving_scene(rng, size, max_disp, low_texture_p=low_texture_p, see_through_p=see_through_p,
                                     reflection_p=reflection_p, furniture_p=furniture_p, photo_p=photo_p,
-                                    photos=photo_bank(photo_dir, tuple(photo_exclude)) if photo_p else None,
+                                    photos=photo_bank(photo_dir, photo_exclude) if photo_p else None,
                                     **counts)
     make = random_scene_v1 if generator == "v1" else random_scene_v2
     return make(rng, size, max_disp, low_texture_p=low_texture_p, **counts)

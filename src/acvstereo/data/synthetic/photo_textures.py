@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -25,17 +26,22 @@ PHOTO_SCALE = (0.5, 2.0)  # photo px per texture px, log-uniform
 CONTRAST = (0.5, 1.0)  # the exponent of the photo's relative detail
 
 
-@lru_cache(maxsize=4)
-def photo_bank(directory: str | None = None, exclude: tuple[str, ...] = ()) -> tuple[np.ndarray, ...]:
+def photo_bank(directory: str | None = None, exclude: Sequence[str] = ()) -> tuple[np.ndarray, ...]:
     """uint8 RGB photographs ``[H, W, 3]``: every image in ``directory`` (sorted by name) whose file
     stem is not in ``exclude``, the longer side reduced to at most :data:`MAX_SIDE` px; None: the
-    bundled scikit-image photographs of the v2 texture bank (:data:`~.patterns.PHOTOS`)."""
+    bundled scikit-image photographs of the v2 texture bank (:data:`~.patterns.PHOTOS`). Read once
+    per process for each folder and exclusion."""
+    return _cached_bank(None if directory is None else str(directory), frozenset(exclude))
+
+
+@lru_cache(maxsize=4)
+def _cached_bank(directory: str | None, exclude: frozenset[str]) -> tuple[np.ndarray, ...]:
     if directory is None:
         return tuple((photo_pyramid(name)[0] * 255).round().astype(np.uint8) for name in PHOTOS)
     folder = Path(directory)
     if not folder.is_dir():
         raise ValueError(f"photo_dir is not a folder: {directory}")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES and p.stem not in set(exclude))
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES and p.stem not in exclude)
     if not files:
         raise ValueError(f"photo_dir has no images ({', '.join(PHOTO_SUFFIXES)}) outside photo_exclude: {directory}")
     return tuple(_read_photo(path) for path in files)
