@@ -74,6 +74,13 @@
 # every surface but the sky multiplied by the relative detail of a photograph, one of the left
 # images of the training pairs, the validation scenes excluded; docs/synthetic.md); geometry, lr,
 # mix and all else unchanged, the run continues from its step-2,000 checkpoint.
+# Result (bad-2 at 2,250 / 2,500 / 2,750 / 3,000, Middlebury / ETH3D / KITTI / Motorcycle): 12.62 /
+# 5.48 / 8.27 / 10.32, 12.60 / 5.33 / 8.45 / 10.33, 12.52 / 5.45 / 8.42 / 10.32, 12.65 / 5.50 / 8.44 /
+# 10.27; selection 8.79, 8.79, 8.80, 8.86, the streets 14.7, 14.3, 14.2, 14.5: ETH3D better, KITTI
+# worse by ~0.3 (on the KITTI 2012 frame, patches of the shaded verge matched too near; the KITTI 2015
+# frame unchanged at 10.0), the selection worse. Exported: step 2,000 (12,950 steps in all). So from
+# the best checkpoint (step 2,000; fifteenth session, stated before the restart): no photos, the
+# furniture segment continues (lr, mix and all else as before the photos).
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -101,7 +108,7 @@ train_data:
     vflip_p: 0.2
     camera_jitter: 1.0
     options:
-      exclude: &validation [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
+      exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
   - name: folder
@@ -122,8 +129,7 @@ train_data:
     crop: [256, 512]
     camera_jitter: 0.5
     options: {n: 100000, size: [320, 1024], max_disp: 192, seed: 1, generator: v2, layout: driving,
-              see_through_p: 0.8, furniture_p: 0.8, photo_p: 0.5, photo_dir: ../shared/data/real_train/left,
-              photo_exclude: *validation}
+              see_through_p: 0.8, furniture_p: 0.8}
 select: {metric: thres2, labels: [middlebury, eth3d, kitti]}
 val_data:
   - name: folder
