@@ -43,6 +43,8 @@ MIN_SIDE = 16
 # The model whose weights ship inside the package (acvstereo/weights/): what StereoMatcher() runs.
 DEFAULT_MODEL = "fast_acvnet"
 BACKENDS = ("torch", "onnxruntime")
+
+
 def _resolve_device(device: str | torch.device) -> torch.device:
     try:
         device = torch.device(device)

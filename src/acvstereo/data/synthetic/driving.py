@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 
 from .layout_v1 import disparity_limits
+from .photo_textures import photo_bank, with_photo_textures
 from .scene import Layer, StereoScene
 from .shapes import Blob, Everywhere, Polygon, Shape
 from .street import (BASELINE, Mirror, Street, cross_face, cross_polygon, painted_layer, random_depth, upright,
                      vertical_face)
-from .photo_textures import photo_bank, with_photo_textures
 from .street_furniture import furniture
 from .street_paint import (blend, colorize, image_texture, muted, octave_noise, paint_facade, paint_fence,
                            paint_interior, paint_metal, paint_mirrored_world, paint_road, paint_sky,
