@@ -24,6 +24,7 @@ from typing import Any, Callable, TypeVar
 import torch
 from torch import nn
 
+from .conv_weight_grad import conv3x3_forward, routes_weight_grad
 from .fusion import CONVOLUTION_TYPES, fold_batchnorm, fuse_conv_activation
 
 __all__ = [
@@ -166,7 +167,10 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     exact ``fp32`` is untouched. A model in eval mode also gets its BatchNorms folded into the
     convolutions before them and the activations after its convolutions fused into them
     (:mod:`acvstereo.fusion`): prepared that way it is for inference only. Strided depthwise 2D
-    convolutions run in fp32 while they record gradients under CPU bf16 autocast (training).
+    convolutions run in fp32 while they record gradients under CPU bf16 autocast (training). A model
+    in train mode on a CPU without AVX-512 gets the weight gradient of its wide 3x3 2D convolutions
+    as matrix products (:mod:`acvstereo.conv_weight_grad`; oneDNN's AVX2 kernel for it is the slow
+    one; AVX-512 CPUs have other kernels, not measured).
     """
     _check_name(precision)
     if precision == "fp32":
@@ -174,12 +178,15 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     if not model.training:
         fold_batchnorm(model)
         fuse_conv_activation(model)
+    route_weight_grads = model.training and "avx512f" not in _cpuinfo_flags()
     for module in model.modules():
         if isinstance(module, CONVOLUTION_TYPES):
             module.weight.data = _channels_last(module.weight.data)
             module.register_forward_pre_hook(_channels_last_input)
         if _is_strided_depthwise(module):
             module.forward = types.MethodType(_fp32_while_training_on_cpu, module)
+        elif route_weight_grads and routes_weight_grad(module):
+            module.forward = types.MethodType(conv3x3_forward, module)
     return model
 
 
