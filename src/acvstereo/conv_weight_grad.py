@@ -8,8 +8,8 @@ takes ~370 ms for its weight gradient against ~80 ms for its forward). Written o
 
 and with both tensors zero-padded by one pixel and flattened to rows of channels ``[N·(H+2)·(W+2), C]``
 every kernel tap is one matrix product of ``dYᵀ`` with the rows of ``X`` shifted by a constant
-offset: no unfolded copy, nine BLAS calls (~2× faster there for 32–192 channels). The forward and the
-input gradient stay oneDNN's.
+offset: no unfolded copy, nine BLAS calls (there 1.3–2.1× faster alone for 32–192 channels, a whole
+training step 0.90–0.92×; docs/training.md). The forward and the input gradient stay oneDNN's.
 """
 from __future__ import annotations
 
