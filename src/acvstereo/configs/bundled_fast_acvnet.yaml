@@ -81,6 +81,13 @@
 # frame unchanged at 10.0), the selection worse. Exported: step 2,000 (12,950 steps in all). So from
 # the best checkpoint (step 2,000; fifteenth session, stated before the restart): no photos, the
 # furniture segment continues (lr, mix and all else as before the photos).
+# Sixteenth session (same machine, resumed at step 2,000; from step 2,300 the trainer computes the
+# wide 3x3 2D convolutions' weight gradients as matrix products, the same sums in another order):
+# bad-2 at 2,250 / 2,500 / 2,750 / 3,000, Middlebury / ETH3D / KITTI / Motorcycle: 12.31 / 5.47 /
+# 8.19 / 10.33, 12.14 / 5.56 / 8.30 / 10.22, 12.17 / 5.65 / 8.32 / 10.29, 12.16 / 5.60 / 8.23 / 10.25;
+# selection 8.66 (best, exported: 13,200 steps in all), 8.67, 8.71, 8.66; the streets 14.1, 13.6,
+# 13.3, 13.6. Without the photos the selection is lower at every step than with them (8.79-8.86):
+# Middlebury falls, KITTI stays at 8.2-8.3. The run continues unchanged.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
