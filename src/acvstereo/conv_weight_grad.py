@@ -63,7 +63,6 @@ class _Conv3x3(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
         ctx.save_for_backward(x, weight)
-        ctx.has_bias = bias is not None
         return F.conv2d(x, weight, bias, padding=1)
 
     @staticmethod
@@ -76,7 +75,7 @@ class _Conv3x3(torch.autograd.Function):
                 grad_out, x, weight, None, [1, 1], [1, 1], [1, 1], False, [0, 0], 1, [True, False, False])[0]
         if ctx.needs_input_grad[1]:
             grad_w = shifted_weight_grad(x, grad_out)
-        if ctx.has_bias and ctx.needs_input_grad[2]:
+        if ctx.needs_input_grad[2]:  # False where there is no bias
             grad_b = grad_out.sum((0, 2, 3))
         return grad_x, grad_w, grad_b
 
