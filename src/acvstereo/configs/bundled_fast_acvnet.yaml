@@ -88,6 +88,13 @@
 # selection 8.66 (best, exported: 13,200 steps in all), 8.67, 8.71, 8.66; the streets 14.1, 13.6,
 # 13.3, 13.6. Without the photos the selection is lower at every step than with them (8.79-8.86):
 # Middlebury falls, KITTI stays at 8.2-8.3. The run continues unchanged.
+# Seventeenth session (same machine, the run at step 3,000): selection flat for four validations
+# (8.66-8.71), KITTI at 8.1-8.3 for 3,000 steps. On Motorcycle the occluded pixels are the largest
+# share of the bad-2 (4.6 of 10.3 points, 41 % of them wrong, mostly too near). So from step 3,000
+# (stated before the restart) the one change: the released right-view occlusion augmentation on the
+# two real entries (occlusion_p 0.5, the released Scene Flow value: a rectangle of the right image
+# filled with its mean colour, so the network has to fill unmatched regions from context); the
+# synthetic entries, lr and all else unchanged, optimiser and moving average kept.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -114,6 +121,7 @@ train_data:
     pad_if_smaller: true
     vflip_p: 0.2
     camera_jitter: 1.0
+    occlusion_p: 0.5
     options:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
@@ -125,6 +133,7 @@ train_data:
     crop: [256, 512]
     pad_if_smaller: true
     camera_jitter: 1.0
+    occlusion_p: 0.5
     options: {names: [kitti15_000000]}
   - name: synthetic
     weight: 0.2
