@@ -184,6 +184,38 @@ def test_random_scale_scales_size_and_disparity(factor):
     assert left.min() >= 0 and left.max() <= 1
 
 
+def _sparse_slanted_sample(height: int = 60, width: int = 90):
+    """Ground truth on every sixth pixel (rows 0, 3, …; columns 0, 2, …) of a plane 10 + 0.1·x,
+    like KITTI's scattered LiDAR points: no 2×2 block of it is fully known."""
+    cols = torch.arange(width, dtype=torch.float32).expand(height, width)
+    valid = (torch.arange(height).view(-1, 1) % 3 == 0) & (torch.arange(width) % 2 == 0)
+    disparity = torch.where(valid, 10 + 0.1 * cols, torch.zeros_like(cols))
+    image = torch.rand(3, height, width, generator=_generator(1))
+    return image, image.clone(), disparity, valid
+
+
+@pytest.mark.parametrize("factor", [0.8, 1.25])
+def test_random_scale_keeps_sparse_ground_truth(factor):
+    _, _, disparity, valid = T.RandomScale((factor, factor))(*_sparse_slanted_sample())
+    height, width = valid.shape
+    known_sources = 20 * 45
+    assert valid.sum() >= 0.9 * min(known_sources, height * width)
+    scale_x = width / 90
+    source_x = (torch.arange(width) + 0.5) / scale_x - 0.5
+    plane = ((10 + 0.1 * source_x) * scale_x).expand(height, width)
+    # A point moves by at most half a target pixel: its value is off the plane by at most 0.1 / 2.
+    assert (disparity[valid] - plane[valid]).abs().max() <= 0.05 + 1e-4
+    assert (disparity[~valid] == 0).all()
+
+
+def test_random_scale_keeps_the_nearer_surface_where_sparse_points_merge():
+    disparity = torch.tensor([[5.0, 9.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    valid = disparity > 0
+    image = torch.zeros(3, 2, 4)
+    _, _, small, small_valid = T.RandomScale((0.5, 0.5))(image, image, disparity, valid)
+    assert small_valid.tolist() == [[True, False]] and small[0, 0] == pytest.approx(4.5)
+
+
 def test_random_scale_draws_within_its_range_and_rejects_bad_ranges():
     scale = T.RandomScale((0.8, 1.25), generator=_generator(3))
     widths = {scale(*_ramp_sample())[0].shape[-1] for _ in range(30)}

@@ -95,6 +95,15 @@
 # two real entries (occlusion_p 0.5, the released Scene Flow value: a rectangle of the right image
 # filled with its mean colour, so the network has to fill unmatched regions from context); the
 # synthetic entries, lr and all else unchanged, optimiser and moving average kept.
+# Stopped after 66 steps, undone: a defect in the data found meanwhile. The KITTI frames' ground
+# truth is sparse (LiDAR, ~20 % of the pixels) and RandomScale kept a resampled pixel only where all
+# its bilinear sources were known, so every scaled KITTI crop kept 27 % of its points, the dense
+# patches (the cars' fitted models), and almost none of the scattered background: the one KITTI
+# training frame is matched at 9.0 % bad-2, no better than the validation frames, and predicted too
+# far at small disparities on both KITTI 2015 frames (-0.5 to -0.75 px at 0-20 px). Fixed
+# (acvstereo.data.transforms.RandomScale: known points that no bilinear sample covers land on their
+# nearest pixel; 0.191 of the pixels known before scaling, 0.14-0.23 after). So from step 3,000
+# (stated before the restart) the one change is the fix; occlusion_p stays 0.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -121,7 +130,6 @@ train_data:
     pad_if_smaller: true
     vflip_p: 0.2
     camera_jitter: 1.0
-    occlusion_p: 0.5
     options:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
@@ -133,7 +141,6 @@ train_data:
     crop: [256, 512]
     pad_if_smaller: true
     camera_jitter: 1.0
-    occlusion_p: 0.5
     options: {names: [kitti15_000000]}
   - name: synthetic
     weight: 0.2

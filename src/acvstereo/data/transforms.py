@@ -129,8 +129,11 @@ class RandomScale:
     """Resize the sample by a factor drawn log-uniformly from ``scale`` (disparities scale with it).
 
     Images are resized bilinearly (antialiased when shrinking). Disparity is resampled as a
-    valid-weighted bilinear average, so unknown pixels never leak into known ones; a resampled pixel
-    stays valid only where all its sources were valid. Apply before the crop.
+    valid-weighted bilinear average where all of a pixel's sources are known, so unknown pixels
+    never leak into known ones; every other resampled pixel is known where a known source pixel
+    lands nearest to it (the nearer surface where several do). Sparse ground truth (KITTI's LiDAR,
+    ~20 % of the pixels) would otherwise keep only its dense patches: a quarter of its points, the
+    cars' fitted models rather than the scattered background. Apply before the crop.
     """
 
     def __init__(self, scale: tuple[float, float] = (0.8, 1.25), generator: torch.Generator | None = None) -> None:
@@ -152,11 +155,26 @@ class RandomScale:
         known = torch.where(valid, disparity, torch.zeros_like(disparity))
         sums = F.interpolate(torch.stack([known * weight, weight])[None], size=size, mode="bilinear",
                              align_corners=False)[0]
-        new_valid = sums[1] > 1 - 1e-4
+        interpolated = sums[1] > 1 - 1e-4
         scale_x = size[1] / width
-        new_disparity = torch.where(new_valid, sums[0] / sums[1].clamp_min(1e-6) * scale_x,
-                                    torch.zeros_like(sums[0]))
-        return left, right, new_disparity, new_valid
+        scattered, landed = _scatter_known(disparity * scale_x, valid, size)
+        new_disparity = torch.where(interpolated, sums[0] / sums[1].clamp_min(1e-6) * scale_x,
+                                    torch.where(landed, scattered, torch.zeros_like(scattered)))
+        return left, right, new_disparity, interpolated | landed
+
+
+def _scatter_known(disparity: torch.Tensor, valid: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every known pixel of ``disparity`` moved to the nearest pixel of a ``size`` grid (pixel centres
+    scaled, as bilinear resizing aligns them), the largest disparity where several land on one;
+    returns the map and where something landed."""
+    (height, width), (new_h, new_w) = disparity.shape, size
+    ys, xs = valid.nonzero(as_tuple=True)
+    ys = ((ys + 0.5) * (new_h / height) - 0.5).round().long().clamp_(0, new_h - 1)
+    xs = ((xs + 0.5) * (new_w / width) - 0.5).round().long().clamp_(0, new_w - 1)
+    flat = torch.full((new_h * new_w,), -math.inf, dtype=disparity.dtype)
+    flat.scatter_reduce_(0, ys * new_w + xs, disparity[valid], reduce="amax")
+    landed = flat > -math.inf
+    return flat.view(new_h, new_w), landed.view(new_h, new_w)
 
 
 class RandomVerticalFlip:
