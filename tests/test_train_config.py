@@ -48,6 +48,22 @@ def test_masked_smooth_l1_counts_only_valid_pixels():
     assert empty.item() == 0.0 and empty.requires_grad
 
 
+def test_masked_smooth_l1_equals_the_released_selection_mean_and_ignores_unknown_pixels():
+    generator = torch.Generator().manual_seed(0)
+    gt = torch.rand(2, 16, 24, generator=generator) * 250
+    gt[:, ::3] = 0.0
+    gt[0, 1, :5] = float("nan")
+    prediction = (torch.rand(2, 16, 24, generator=generator) * 200).requires_grad_()
+    mask = valid_disparity_mask(gt, 192)
+    reference = prediction.detach().clone().requires_grad_()
+    released = torch.nn.functional.smooth_l1_loss(reference[mask], gt[mask], beta=1.0, reduction="mean")
+    loss = masked_smooth_l1(prediction, gt, 192)
+    loss.backward(), released.backward()
+    assert loss.item() == pytest.approx(released.item(), rel=1e-6)
+    assert torch.allclose(prediction.grad, reference.grad, atol=1e-9)
+    assert torch.isfinite(prediction.grad).all() and (prediction.grad[~mask] == 0).all()
+
+
 def test_low_resolution_outputs_use_nearest_ground_truth_unscaled():
     gt = torch.arange(64, dtype=torch.float32).view(1, 8, 8) + 1
     low = ground_truth_like(gt, torch.zeros(1, 2, 2))
