@@ -19,7 +19,7 @@ import os
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import torch
 import yaml
@@ -34,16 +34,8 @@ from ..precision import describe_hardware, prepare_model, training_precision
 from ..registry import create_model
 from .averaging import TRAIN_WEIGHTS, WeightAverage, build_weight_average
 from .checks import validate_config
-from .config import (
-    SelectConfig,
-    StageConfig,
-    TrainConfig,
-    config_to_dict,
-    init_checkpoint_path,
-    selected_val_labels,
-    val_label,
-)
-from .data import SeededSamples, build_dataset, build_training_set, worker_error_message
+from .config import StageConfig, TrainConfig, config_to_dict, init_checkpoint_path
+from .data import SeededSamples, build_training_set, worker_error_message
 from ..distributed import (
     DistributedContext,
     all_reduce_sum,
@@ -56,10 +48,10 @@ from .freezing import freeze_parameters, set_training_modes
 from .lineage import describe_training_data
 from .losses import default_loss_weights, multi_output_loss
 from .observe import DataWait, RunLog, format_epoch_summary
-from .progress import BEST, LAST, Progress, find_resume_checkpoint, selection_score
+from .progress import BEST, LAST, Progress, find_resume_checkpoint
 from .rng import capture_rng, restore_rng, seed_everything
 from .schedule import lr_at_epoch, lr_at_step
-from .validation import validation_metrics
+from .validation import RunValidation
 
 __all__ = ["Trainer", "run_training"]
 
@@ -99,10 +91,6 @@ class Trainer:
         if len(self.train_set) < config.batch_size:
             raise ValueError(f"the training set has {len(self.train_set)} samples, fewer than one "
                              f"batch of {config.batch_size}")
-        if val_set is not None:
-            self.val_sets = [("val", val_set)]
-        else:
-            self.val_sets = [(val_label(data, i), build_dataset(data)) for i, data in enumerate(config.val_data or ())]
         self.sampler = ResumableDistributedSampler(
             self.train_set, num_replicas=context.world_size, rank=context.rank, shuffle=True,
             seed=config.seed)
@@ -110,12 +98,7 @@ class Trainer:
                                  num_workers=config.num_workers, drop_last=True,
                                  pin_memory=self.device.type == "cuda",
                                  worker_init_fn=_yield_to_the_step if self.device.type == "cpu" else None)
-        self.select = config.select or SelectConfig()
-        self.select_labels = selected_val_labels(config)
-        missing = sorted(set(self.select_labels) - {label for label, _ in self.val_sets})
-        if self.val_sets and missing:
-            raise ValueError(f"select: the validation sets {missing} are not among this run's "
-                             f"({', '.join(label for label, _ in self.val_sets)})")
+        self.validation = RunValidation(config, context, self._autocast, val_set)
         self.progress = Progress()
         self.resume_path: Path | None = None
         self.resume_state: dict[str, Any] | None = None
@@ -233,7 +216,8 @@ class Trainer:
             self.last_validation = every_val or self.last_validation
             val = every_val.get("val", {})
             last_epoch = epoch + 1 == stage.epochs
-            self._epoch_checkpoints(train_model, optimizer, scaler, self._score(every_val), epoch, last_epoch)
+            score = self.validation.score(every_val, self.log, self.progress.global_step)
+            self._epoch_checkpoints(train_model, optimizer, scaler, score, epoch, last_epoch)
             self.log.line(format_epoch_summary(stage.name, epoch + 1, stage.epochs,
                                                self.progress.global_step, train_stats, val,
                                                lr_at_epoch(stage, epoch), time.time() - started,
@@ -375,36 +359,17 @@ class Trainer:
         return torch.autocast(self.device.type, dtype=AMP_DTYPES.get(self.amp), enabled=self.amp != "none")
 
     def _maybe_validate(self, model: nn.Module, epoch: int, epochs: int) -> dict[str, dict[str, float]]:
-        due = (epoch + 1) % self.config.val_every_epochs == 0 or epoch + 1 == epochs
-        if not self.val_sets or not due:
-            return {}
-        return self.validate_all(model)
+        return self.validate_all(model) if self.validation.due(epoch, epochs) else {}
 
     def validate_all(self, model: nn.Module) -> dict[str, dict[str, float]]:
         """:meth:`validate` on every validation set: ``{label: metrics}`` (first label ``val``)."""
-        return {label: self.validate(model, dataset, label) for label, dataset in self.val_sets}
-
-    def _score(self, validation: Mapping[str, Mapping[str, float]]) -> float:
-        """The selection score of one :meth:`validate_all` result, logged as ``select``; NaN when
-        nothing was validated."""
-        if not validation:
-            return math.nan
-        score = selection_score(validation, self.select_labels, self.select.metric)
-        self.log.scalars("select", {"select": score}, self.progress.global_step)
-        return score
+        return {label: self.validate(model, dataset, label) for label, dataset in self.validation.sets}
 
     def validate(self, model: nn.Module, dataset: Dataset | None = None, label: str = "val") -> dict[str, float]:
         """Per-image mean EPE/D1/thresN over a validation set (the first one by default), shared across
         processes and logged under ``label``."""
-        dataset = dataset if dataset is not None else self.val_sets[0][1]
-        result, pictures = validation_metrics(
-            model, dataset, self.context, device=self.device, autocast=self._autocast,
-            max_disp=self.config.max_disp, limit=self.config.val_max_samples, pictures=self.config.log_images)
-        step = self.progress.global_step
-        self.log.scalars(label, result, step)
-        for i, panels in enumerate(pictures):
-            self.log.images(f"{label}{i}", panels, step)
-        return result
+        dataset = dataset if dataset is not None else self.validation.sets[0][1]
+        return self.validation.measure(model, dataset, label, self.log, self.progress.global_step)
 
     # ------------------------------------------------------------------ checkpoints
 

@@ -1,7 +1,9 @@
-"""Validation during training: eval predictions at any size, per-image metrics over the processes."""
+"""Validation during training: eval predictions at any size, per-image metrics over the processes,
+a run's validation sets and its checkpoint-selection score."""
 from __future__ import annotations
 
-from typing import Callable
+import math
+from typing import Callable, Mapping
 
 import numpy as np
 import torch
@@ -12,10 +14,12 @@ from torch.utils.data import Dataset
 from .. import metrics
 from ..distributed import DistributedContext, gather_objects
 from ..models._checks import padded_size
-from .data import as_sample
-from .observe import disparity_panels
+from .config import SelectConfig, TrainConfig, selected_val_labels, val_label
+from .data import as_sample, build_dataset
+from .observe import RunLog, disparity_panels
+from .progress import selection_score
 
-__all__ = ["padded_prediction", "validation_metrics"]
+__all__ = ["padded_prediction", "validation_metrics", "RunValidation"]
 
 
 def padded_prediction(model: nn.Module, left: torch.Tensor, right: torch.Tensor, device: torch.device,
@@ -51,3 +55,48 @@ def validation_metrics(model: nn.Module, dataset: Dataset, context: DistributedC
     for tally in (t for rank_tallies in gather_objects(tallies, context) for t in rank_tallies):
         accumulator.add(tally)
     return accumulator.per_image_mean(), panels
+
+
+class RunValidation:
+    """A run's validation sets (``val_data``, or ``val_set`` alone as ``val``), when they are due,
+    and the score that picks ``best.ckpt`` (``select``)."""
+
+    def __init__(self, config: TrainConfig, context: DistributedContext, autocast: Callable[[], object],
+                 val_set: Dataset | None = None) -> None:
+        self.config, self.context, self.autocast = config, context, autocast
+        if val_set is not None:
+            self.sets = [("val", val_set)]
+        else:
+            self.sets = [(val_label(data, i), build_dataset(data)) for i, data in enumerate(config.val_data or ())]
+        self.select = config.select or SelectConfig()
+        self.select_labels = selected_val_labels(config)
+        missing = sorted(set(self.select_labels) - {label for label, _ in self.sets})
+        if self.sets and missing:
+            raise ValueError(f"select: the validation sets {missing} are not among this run's "
+                             f"({', '.join(label for label, _ in self.sets)})")
+
+    def due(self, epoch: int, epochs: int) -> bool:
+        """Whether validation follows epoch ``epoch`` (0-based) of a stage of ``epochs``."""
+        every = (epoch + 1) % self.config.val_every_epochs == 0
+        return bool(self.sets) and (every or epoch + 1 == epochs)
+
+    def measure(self, model: nn.Module, dataset: Dataset, label: str, log: RunLog, step: int) -> dict[str, float]:
+        """Per-image mean EPE/D1/thresN of ``model`` over ``dataset``, shared across processes and
+        logged (with the first ``log_images`` prediction panels) under ``label`` at ``step``."""
+        config = self.config
+        result, pictures = validation_metrics(
+            model, dataset, self.context, device=self.context.device, autocast=self.autocast,
+            max_disp=config.max_disp, limit=config.val_max_samples, pictures=config.log_images)
+        log.scalars(label, result, step)
+        for i, panels in enumerate(pictures):
+            log.images(f"{label}{i}", panels, step)
+        return result
+
+    def score(self, validation: Mapping[str, Mapping[str, float]], log: RunLog, step: int) -> float:
+        """The selection score of one validation of every set, logged as ``select``; NaN when
+        nothing was validated."""
+        if not validation:
+            return math.nan
+        score = selection_score(validation, self.select_labels, self.select.metric)
+        log.scalars("select", {"select": score}, step)
+        return score
