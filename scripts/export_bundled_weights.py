@@ -384,6 +384,13 @@ PSMNet KITTI 2015 weights through `psmnet` (`scripts/compare_peers.py`):
 
 {scenes}
 
+The KITTI 2015 frames' ground truth (LiDAR, cars fitted with models) sits slightly off its own
+images: the right view warped by it matches the left best with the disparity moved by −0.3 to
+−0.5 px below 20 px and +0.2 px above 40 px (`scripts/ground_truth_offset.py`; KITTI 2012, ETH3D and
+Middlebury within ±0.2 px). Measured against the ground truth moved by those offsets, the bundled
+weights of 13,200 steps score 8.9 % bad-2 on kitti15_000001 instead of 10.1 %; weights trained on
+KITTI 2015's 200 frames learn the offset (kitti15_000001 is one of the PSMNet weights' training frames).
+
 ## Curve
 
 Validation during training, in each segment's precision (bf16 autocast is within ~0.05 px of the
