@@ -104,6 +104,13 @@
 # (acvstereo.data.transforms.RandomScale: known points that no bilinear sample covers land on their
 # nearest pixel; 0.191 of the pixels known before scaling, 0.14-0.23 after). So from step 3,000
 # (stated before the restart) the one change is the fix; occlusion_p stays 0.
+# Result (bad-2 at 3,250 / 3,500, Middlebury / ETH3D / KITTI / Motorcycle): 12.02 / 5.58 / 8.19 /
+# 10.22, 12.14 / 5.65 / 8.21 / 10.23; selection 8.60 (best), 8.66: KITTI unchanged. Part of KITTI's
+# bad-2 is its ground truth: on the KITTI 2015 frames it sits -0.3 to -0.5 px off its own images
+# below 20 px of disparity, +0.2 px above 40 (scripts/ground_truth_offset.py), and the model's median
+# errors have those signs and sizes. So from step 3,500 (stated before the restart), the run
+# continuing from its last checkpoint, the one change is the occlusion augmentation stated above
+# (occlusion_p 0.5 on the two real entries), for Motorcycle's occluded pixels.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -130,6 +137,7 @@ train_data:
     pad_if_smaller: true
     vflip_p: 0.2
     camera_jitter: 1.0
+    occlusion_p: 0.5
     options:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
@@ -141,6 +149,7 @@ train_data:
     crop: [256, 512]
     pad_if_smaller: true
     camera_jitter: 1.0
+    occlusion_p: 0.5
     options: {names: [kitti15_000000]}
   - name: synthetic
     weight: 0.2
