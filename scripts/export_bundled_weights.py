@@ -387,9 +387,10 @@ PSMNet KITTI 2015 weights through `psmnet` (`scripts/compare_peers.py`):
 The KITTI 2015 frames' ground truth (LiDAR, cars fitted with models) sits slightly off its own
 images: the right view warped by it matches the left best with the disparity moved by −0.3 to
 −0.5 px below 20 px and +0.2 px above 40 px (`scripts/ground_truth_offset.py`; KITTI 2012, ETH3D and
-Middlebury within ±0.2 px). Measured against the ground truth moved by those offsets, the bundled
-weights of 13,200 steps score 8.9 % bad-2 on kitti15_000001 instead of 10.1 %; weights trained on
-KITTI 2015's 200 frames learn the offset (kitti15_000001 is one of the PSMNet weights' training frames).
+Middlebury within ±0.2 px), and these weights' median errors there have the same signs. Against
+the ground truth moved by those offsets the weights of 13,200 steps scored 8.9 % bad-2 on
+kitti15_000001 instead of 10.1 %; weights trained on KITTI 2015's 200 frames learn the offset
+(kitti15_000001 is one of the PSMNet weights' training frames).
 
 ## Curve
 

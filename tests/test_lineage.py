@@ -106,6 +106,9 @@ def test_training_data_mix_is_described_by_share_and_source():
     one_frame = [{"name": "folder", "root": "real", "weight": 0.95, "options": {"exclude": ["a"]}},
                  {"name": "folder", "root": "real", "weight": 0.05, "options": {"names": ["kitti15_000000"]}}]
     assert describe_training_data(one_frame) == "95 % folder real, 5 % folder real (kitti15_000000)"
+    one_frame[1]["occlusion_p"] = 0.5
+    assert describe_training_data(one_frame) == \
+        "95 % folder real, 5 % folder real (kitti15_000000) + right-view occlusion p=0.5"
 
 
 def test_lineage_round_trips_through_safetensors_metadata(tmp_path):
