@@ -111,6 +111,8 @@
 # errors have those signs and sizes. So from step 3,500 (stated before the restart), the run
 # continuing from its last checkpoint, the one change is the occlusion augmentation stated above
 # (occlusion_p 0.5 on the two real entries), for Motorcycle's occluded pixels.
+# At step 3,750: 12.07 / 5.55 / 7.89 / 10.27, selection 8.50 (best, exported: 14,700 steps in all);
+# KITTI 8.2 -> 7.9 (the KITTI 2012 frame 6.2 -> 5.7), Motorcycle unchanged. The run continues.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
