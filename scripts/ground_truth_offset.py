@@ -14,10 +14,10 @@ import argparse
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from acvstereo import StereoMatcher
 from acvstereo.io import read_disparity, read_image
+from acvstereo.modules.compact_volume import warp_right_features
 
 BANDS = ((0, 20), (20, 40), (40, 1000))
 OFFSETS = np.round(np.arange(-1.5, 1.51, 0.1), 1)
@@ -26,12 +26,9 @@ OFFSETS = np.round(np.arange(-1.5, 1.51, 0.1), 1)
 def photometric_error(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, mask: torch.Tensor) -> float:
     """Mean absolute difference of ``left`` and ``right`` warped by ``disparity`` over ``mask``
     (images ``[1, 3, H, W]`` in [0, 1]; pixels warped outside the right view are left out)."""
-    height, width = disparity.shape
-    rows, cols = torch.meshgrid(torch.arange(height, dtype=torch.float32),
-                                torch.arange(width, dtype=torch.float32), indexing="ij")
-    source = cols - disparity
-    grid = torch.stack([(source + 0.5) / width * 2 - 1, (rows + 0.5) / height * 2 - 1], -1)[None]
-    warped = F.grid_sample(right, grid, mode="bilinear", align_corners=False)
+    width = disparity.shape[-1]
+    warped = warp_right_features(right, disparity[None, None])[:, :, 0]
+    source = torch.arange(width, dtype=disparity.dtype) - disparity
     inside = mask & (source > 1) & (source < width - 2)
     return (warped - left).abs().mean(1)[0][inside].mean().item()
 
