@@ -101,6 +101,8 @@ def test_training_data_mix_is_described_by_share_and_source():
     glass[0]["options"]["photo_dir"] = "photos"
     assert describe_training_data(glass) == \
         "100 % synthetic (generator v2, driving layout, photo textures p=0.5 from photos)"
+    clutter = [{"name": "synthetic", "weight": 1.0, "options": {"generator": "v2", "lattice_p": 0.25}}]
+    assert describe_training_data(clutter) == "100 % synthetic (generator v2, lattices p=0.25)"
     assert describe_training_data([{"name": "synthetic", "weight": None, "options": {}}]) == \
         "100 % synthetic (generator v1)"
     one_frame = [{"name": "folder", "root": "real", "weight": 0.95, "options": {"exclude": ["a"]}},

@@ -15,6 +15,7 @@ import pytest
 
 from acvstereo.cli import main
 from acvstereo.data.synthetic import (
+    Bars,
     Blob,
     Ellipse,
     Everywhere,
@@ -22,6 +23,7 @@ from acvstereo.data.synthetic import (
     Layer,
     Polygon,
     Segment,
+    Spokes,
     StereoScene,
     SyntheticStereo,
     Texture,
@@ -237,3 +239,71 @@ def test_dataset_and_cli_select_the_generator(tmp_path):
         args = ["synth", "--out", str(out), "--n", "2", "--size", "32x64", "--seed", "3", "--max-disp", "24"]
         assert main(args + ["--generator", generator]) == 0
         np.testing.assert_array_equal(read_pfm(out / "disp" / "000001.pfm"), expected["disparity"])
+
+
+# sha256[:16] of the disparity and the left image of v2 pairs (64x128, max_disp 48, photometric
+# off), computed before lattices existed: without lattice_p the scenes are what they were.
+V2_BEFORE_LATTICES = {0: ("e8caebd0aa6db2a5", "e0895463281e46b1"), 1: ("5e08c52ec288cf88", "c569bf0b7737dfcf")}
+
+
+def test_bars_and_spokes_shapes():
+    bars = Bars(0.0, 10.0, 1.0, phase=2.0)  # vertical bars at x = 2 + 10k, 2 px wide
+    np.testing.assert_array_equal(bars.contains(np.array([2.0, 2.9, 3.1, 7.0, 12.5, -8.0]), np.zeros(6)),
+                                  [True, True, False, False, True, True])
+    tilted = Bars(np.pi / 2, 10.0, 1.0)  # horizontal bars: only y matters
+    assert tilted.contains(np.array([123.0]), np.array([20.5]))[0] and not tilted.contains(np.array([0.0]),
+                                                                                         np.array([5.0]))[0]
+    spokes = Spokes((0.0, 0.0), 4, 1.0)  # rays along +x, +y, -x, -y
+    x, y = np.array([10.0, 10.0, 0.5, -30.0, 7.0, 5.0]), np.array([0.9, 1.1, -20.0, 0.0, 7.0, 0.0])
+    np.testing.assert_array_equal(spokes.contains(x, y), [True, False, True, True, False, True])
+    assert bars.bbox() is None and spokes.bbox() is None
+    with pytest.raises(ValueError, match="count >= 3"):
+        Spokes((0.0, 0.0), 2, 1.0)
+
+
+def _lattice_layers(scene: StereoScene) -> list[int]:
+    """Indices of the layers that are lattices: a frame whose hole is crossed by bars or spokes."""
+    def crossed(shape) -> bool:
+        return isinstance(shape, (Bars, Spokes)) or isinstance(shape, Holed) and (crossed(shape.hole) or
+                                                                                 crossed(shape.outer))
+    return [i for i, layer in enumerate(scene.layers) if isinstance(layer.shape, Holed) and crossed(layer.shape.hole)]
+
+
+def test_lattices_show_what_lies_behind_between_their_bars():
+    seen_through, bar_pixels = 0, 0
+    for seed in SEEDS:
+        pair = _pair(seed, photometric=False, lattice_p=1.0, n_thin=(0, 0))
+        scene = pair["scene"]
+        lattices = _lattice_layers(scene)
+        assert lattices == list(range(1, len(scene.layers)))  # every object, no thin structures asked for
+        _, _, layer = scene.render("left")
+        xs, ys = scene.pixel_grid()
+        for index in lattices:
+            shape = scene.layers[index].shape
+            inside = shape.contains(xs, ys)
+            # The renderer shows the layer exactly where its shape holds and nothing nearer hides it.
+            assert not (layer == index)[~inside].any()
+            opening = shape.outer.contains(xs, ys) & ~inside
+            seen_through += int((opening & (layer < index)).sum())
+            bar = inside & shape.hole.outer.contains(xs, ys)  # bars (and hub) inside the frame's opening
+            bar_pixels += int((bar & (layer == index)).sum())
+    assert seen_through > 1000 and bar_pixels > 100
+
+
+def test_scenes_with_lattices_keep_the_views_consistent_and_without_them_are_unchanged():
+    pairs = [_pair(seed, photometric=False, lattice_p=0.5) for seed in SEEDS]
+    assert consistent_fraction(pairs) >= 0.8
+    assert any(_lattice_layers(pair["scene"]) for pair in pairs)
+    for seed, (disparity, left) in V2_BEFORE_LATTICES.items():
+        pair = _pair(seed, photometric=False)
+        assert (_digest(pair["disparity"]), _digest(pair["left"])) == (disparity, left)
+        assert not _lattice_layers(pair["scene"])
+
+
+def test_lattice_probability_is_checked_and_only_for_v2_clutter():
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="lattice_p must be a probability"):
+            random_scene(np.random.default_rng(0), SIZE, lattice_p=bad)
+    for kwargs in ({"generator": "v1"}, {"layout": "driving"}):
+        with pytest.raises(ValueError, match="lattice_p is an option of generator='v2' with layout='clutter'"):
+            random_scene(np.random.default_rng(0), SIZE, lattice_p=0.5, **kwargs)

@@ -100,6 +100,22 @@ def _same_conditions(a: Segment, b: Segment) -> bool:
     return (a.hardware, a.precision, a.data) == (b.hardware, b.precision, b.data)
 
 
+# The generator's scene options a description names, in this order (descriptions already stored in
+# weights' lineages are compared as strings, so the wording of each stays).
+_SCENE_OPTIONS = (("see_through_p", "see-through windows"), ("reflection_p", "reflective vehicles"),
+                  ("furniture_p", "street furniture"), ("photo_p", "photo textures"), ("lattice_p", "lattices"))
+
+
+def _scene_options(options: Mapping[str, Any]) -> str:
+    """The scene options a synthetic entry sets, e.g. ``", street furniture p=0.8"``."""
+    text = ""
+    for key, label in _SCENE_OPTIONS:
+        if options.get(key):
+            text += f", {label} p={options[key]}"
+            text += f" from {options['photo_dir']}" if key == "photo_p" and options.get("photo_dir") else ""
+    return text
+
+
 def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
     """The mix of a config's ``train_data`` entries, e.g.
     ``"65 % folder ../shared/data/real_train, 35 % synthetic (generator v2)"``; a folder entry that
@@ -113,13 +129,7 @@ def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
         if name == "synthetic":
             options = entry.get("options", {})
             layout = f", {options['layout']} layout" if options.get("layout", "clutter") != "clutter" else ""
-            glass = f", see-through windows p={options['see_through_p']}" if options.get("see_through_p") else ""
-            mirrors = f", reflective vehicles p={options['reflection_p']}" if options.get("reflection_p") else ""
-            furniture = f", street furniture p={options['furniture_p']}" if options.get("furniture_p") else ""
-            photos = f", photo textures p={options['photo_p']}" if options.get("photo_p") else ""
-            photos += f" from {options['photo_dir']}" if photos and options.get("photo_dir") else ""
-            what = (f"synthetic (generator {options.get('generator', 'v1')}{layout}{glass}{mirrors}{furniture}"
-                    f"{photos})")
+            what = f"synthetic (generator {options.get('generator', 'v1')}{layout}{_scene_options(options)})"
         else:
             what = f"{name} {entry['root']}" if entry.get("root") else name
             names = (entry.get("options") or {}).get("names")

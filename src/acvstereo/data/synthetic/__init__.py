@@ -21,7 +21,7 @@ from .dataset import SyntheticStereo
 from .pairs import GENERATORS, LAYOUTS, generate_pair, make_texture, random_scene
 from .patterns_v1 import COLOR_PHOTOS, GRAY_PHOTOS
 from .scene import VIEWS, Layer, StereoScene
-from .shapes import Blob, Ellipse, Everywhere, Holed, Polygon, Segment
+from .shapes import Bars, Blob, Ellipse, Everywhere, Holed, Polygon, Segment, Spokes
 from .texture import TEXTURE_SIZE, Texture
 
 __all__ = [
@@ -32,6 +32,8 @@ __all__ = [
     "Segment",
     "Blob",
     "Holed",
+    "Bars",
+    "Spokes",
     "Layer",
     "StereoScene",
     "GENERATORS",

@@ -4,7 +4,9 @@
   what the right view sees beyond it) within the far 75 % of the range, centred at a disparity
   uniform in the 3–40 % part (moved up where its tilt needs the room).
 * 10–60 objects (polygons, ellipses, smooth blobs, shapes with holes) sized so that their areas add
-  up to :data:`COVERAGE` frames, plus thin poles and wires. Each is a slanted plane, half of them
+  up to :data:`COVERAGE` frames, plus thin poles and wires. With ``lattice_p``, each object is
+  instead a lattice with that probability: a wheel (rim, hub, spokes) or a grating (a frame crossed
+  by bars), the surfaces behind it showing between its bars. Each is a slanted plane, half of them
   curved in x and y (``p·x² + e·y²``, with ``|∂d/∂x| ≤ 0.45`` so the right view's inverse mapping
   stays exact).
 * Object disparities, above the background under the object, follow the law that makes the visible
@@ -18,7 +20,7 @@ import numpy as np
 from .layout_v1 import disparity_limits, random_polygon, random_thin_structure
 from .patterns import make_texture_v2
 from .scene import Layer, StereoScene
-from .shapes import Blob, Box, Ellipse, Everywhere, Holed, Shape
+from .shapes import Bars, Blob, Box, Ellipse, Everywhere, Holed, Polygon, Shape, Spokes
 from .texture import Texture, glue, log_uniform
 
 N_OBJECTS = (10, 60)
@@ -31,7 +33,9 @@ TEXEL_SCALE = (0.35, 1.2)
 MAX_SLOPE = 0.45
 OBJECT_SLOPE = 0.1
 # Mean area of each kind of object relative to the disc of its radius (for the area budget).
-FILL = {"polygon": 0.4, "ellipse": 0.62, "blob": 1.0, "holed": 0.6}
+FILL = {"polygon": 0.4, "ellipse": 0.62, "blob": 1.0, "holed": 0.6, "lattice": 0.4}
+# Half-width of a lattice's bars, px: spokes and slats 1.2-5 px wide.
+BAR_HALF_WIDTH = (0.6, 2.5)
 
 
 Surface = tuple[tuple[float, float, float], tuple[float, float]]
@@ -104,21 +108,61 @@ def _random_holed(rng: np.random.Generator, center: np.ndarray, radius: float) -
     return Holed(outer, make_hole(rng, hole_center, radius * rng.uniform(0.25, 0.55)))
 
 
-MAKERS = {"polygon": random_polygon, "ellipse": _random_ellipse, "blob": _random_blob, "holed": _random_holed}
-KINDS = tuple(MAKERS)
+def _shrunk(shape: Ellipse | Polygon, center: np.ndarray, factor: float) -> Ellipse | Polygon:
+    """``shape`` scaled by ``factor`` about ``center`` (inside it: both are star-shaped about it)."""
+    if isinstance(shape, Ellipse):
+        return Ellipse(shape.center, (shape.axes[0] * factor, shape.axes[1] * factor), shape.angle)
+    return Polygon(center + (shape.vertices - center) * factor)
+
+
+def _random_wheel(rng: np.random.Generator, center: np.ndarray, radius: float, half_width: float) -> Holed:
+    """An elliptical rim around a hub, 3–12 spokes between them."""
+    rim = _random_ellipse(rng, center, radius)
+    opening = Holed(_shrunk(rim, center, rng.uniform(0.6, 0.85)), _shrunk(rim, center, rng.uniform(0.1, 0.25)))
+    spokes = Spokes(rim.center, int(rng.integers(3, 13)), half_width, float(rng.uniform(0, 2 * np.pi)))
+    return Holed(rim, Holed(opening, spokes))
+
+
+def _random_grating(rng: np.random.Generator, center: np.ndarray, radius: float, half_width: float) -> Holed:
+    """A polygon or ellipse frame whose opening is crossed by parallel bars, in a second direction
+    as well for 40 % (a grid)."""
+    frame = (random_polygon, _random_ellipse)[int(rng.integers(2))](rng, center, radius)
+    hole: Shape = _shrunk(frame, center, rng.uniform(0.6, 0.9))
+    angle = rng.uniform(0, np.pi)
+    for turn in (0.0, rng.uniform(np.pi / 4, np.pi / 2))[:1 + int(rng.random() < 0.4)]:
+        shortest = max(5.0, 4 * half_width)  # gaps at least as wide as the bars
+        period = log_uniform(rng, shortest, max(1.2 * shortest, 0.5 * radius))
+        hole = Holed(hole, Bars(float(angle + turn), period, half_width, float(rng.uniform(0, period))))
+    return Holed(frame, hole)
+
+
+def _random_lattice(rng: np.random.Generator, center: np.ndarray, radius: float) -> Holed:
+    """A wheel or a grating (half each): thin bars with what lies behind showing between them."""
+    half_width = rng.uniform(*BAR_HALF_WIDTH)
+    make = (_random_wheel, _random_grating)[int(rng.integers(2))]
+    return make(rng, center, radius, half_width)
+
+
+MAKERS = {"polygon": random_polygon, "ellipse": _random_ellipse, "blob": _random_blob, "holed": _random_holed,
+          "lattice": _random_lattice}
+# The kinds drawn by KIND_P; with lattice_p a lattice takes an object's place.
+KINDS = ("polygon", "ellipse", "blob", "holed")
 KIND_P = (0.25, 0.2, 0.35, 0.2)
 
 
-def _random_objects(rng: np.random.Generator, height: int, width: int, count: int) -> list[Shape]:
+def _random_objects(rng: np.random.Generator, height: int, width: int, count: int,
+                    lattice_p: float = 0.0) -> list[Shape]:
     """``count`` objects whose expected areas add up to ``COVERAGE`` frames (sizes spread 1:3.3 in
-    radius), centred anywhere over the frame and a small margin."""
-    kinds = rng.choice(len(KINDS), count, p=KIND_P)
+    radius), centred anywhere over the frame and a small margin; each a lattice with ``lattice_p``."""
+    kinds = [KINDS[k] for k in rng.choice(len(KINDS), count, p=KIND_P)]
+    if lattice_p:  # no draw otherwise: scenes without lattices stay what they were
+        kinds = ["lattice" if lattice else kind for kind, lattice in zip(kinds, rng.random(count) < lattice_p)]
     relative = np.exp(rng.uniform(np.log(0.3), 0, count))
-    fill = np.array([FILL[KINDS[k]] for k in kinds])
+    fill = np.array([FILL[kind] for kind in kinds])
     scale = np.sqrt(COVERAGE * height * width / (np.pi * (fill * relative**2).sum()))
     radii = np.clip(relative * scale, 3.0, 0.6 * max(height, width))
     centers = rng.uniform([-0.05 * width, -0.05 * height], [1.05 * width, 1.05 * height], (count, 2))
-    return [MAKERS[KINDS[k]](rng, center, float(r)) for k, center, r in zip(kinds, centers, radii)]
+    return [MAKERS[kind](rng, center, float(r)) for kind, center, r in zip(kinds, centers, radii)]
 
 
 def random_scene_v2(
@@ -128,12 +172,13 @@ def random_scene_v2(
     n_objects: tuple[int, int] = N_OBJECTS,
     n_thin: tuple[int, int] = N_THIN,
     low_texture_p: float | None = None,
+    lattice_p: float = 0.0,
 ) -> StereoScene:
     """A v2 scene of ``size`` (H, W) with disparities in :func:`disparity_limits` (module doc).
 
     ``n_objects`` and ``n_thin`` bound the numbers of objects and of thin structures;
     ``low_texture_p`` is each surface's probability of a low-texture pattern (None: the default of
-    :func:`make_texture_v2`).
+    :func:`make_texture_v2`); ``lattice_p`` each object's probability of being a lattice.
     """
     height, width = size
     low, high = disparity_limits(width, max_disp)
@@ -146,7 +191,8 @@ def random_scene_v2(
                                        curved_y=rng.random() < 0.5)
     texture = _texture_for(rng, width + high, low_texture_p, largest=256)
     background = Layer(Everywhere(), plane, texture, curvature)
-    shapes = _random_objects(rng, height, width, int(rng.integers(n_objects[0], n_objects[1] + 1)))
+    count = int(rng.integers(n_objects[0], n_objects[1] + 1))
+    shapes = _random_objects(rng, height, width, count, lattice_p)
     thin = int(rng.integers(n_thin[0], n_thin[1] + 1))
     shapes += [random_thin_structure(rng, height, width) for _ in range(thin)]
     layers = [background]

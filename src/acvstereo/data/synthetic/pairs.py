@@ -53,6 +53,7 @@ def random_scene(
     photo_p: float = 0.0,
     photo_dir: str | None = None,
     photo_exclude: Sequence[str] = (),
+    lattice_p: float = 0.0,
 ) -> StereoScene:
     """A random scene of ``size`` (H, W) with disparities below ``max_disp`` (and 0.6·W).
 
@@ -66,7 +67,8 @@ def random_scene(
     ``furniture_p`` (driving layout): that a sidewalk has street furniture (bollards, railings, people);
     ``photo_p`` (driving layout): that a surface (not the sky) carries the detail of a photograph, one
     of the images in ``photo_dir`` whose file stem is not in ``photo_exclude`` (None: scikit-image's
-    bundled photographs; :mod:`.photo_textures`).
+    bundled photographs; :mod:`.photo_textures`). ``lattice_p`` (v2 clutter): that an object is a
+    lattice, a wheel or a grating with the background showing between its bars (:mod:`.layout`).
     """
     _check_generator(generator)
     if layout not in LAYOUTS:
@@ -81,6 +83,11 @@ def random_scene(
             raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
         if value and layout != "driving":
             raise ValueError(f"{name} is an option of layout='driving' ({what})")
+    if not 0.0 <= lattice_p <= 1.0:
+        raise ValueError(f"lattice_p must be a probability in [0, 1], got {lattice_p!r}")
+    if lattice_p and (generator != "v2" or layout != "clutter"):
+        raise ValueError("lattice_p is an option of generator='v2' with layout='clutter' (wheels and gratings "
+                         "among its objects)")
     if photo_dir is not None and not photo_p:
         raise ValueError("photo_dir needs photo_p > 0 (the probability that a surface carries a photograph)")
     counts = {key: value for key, value in (("n_objects", n_objects), ("n_thin", n_thin)) if value is not None}
@@ -89,8 +96,9 @@ def random_scene(
                                     reflection_p=reflection_p, furniture_p=furniture_p, photo_p=photo_p,
                                     photos=photo_bank(photo_dir, photo_exclude) if photo_p else None,
                                     **counts)
-    make = random_scene_v1 if generator == "v1" else random_scene_v2
-    return make(rng, size, max_disp, low_texture_p=low_texture_p, **counts)
+    if generator == "v1":
+        return random_scene_v1(rng, size, max_disp, low_texture_p=low_texture_p, **counts)
+    return random_scene_v2(rng, size, max_disp, low_texture_p=low_texture_p, lattice_p=lattice_p, **counts)
 
 
 def generate_pair(

@@ -171,3 +171,49 @@ class Holed:
     def bbox(self) -> Box | None:
         """The outer shape's bounds."""
         return self.outer.bbox()
+
+@dataclass(frozen=True)
+class Bars:
+    """Parallel straight bars without end (the slats of a grating or a bench back): points whose
+    offset along the direction ``angle`` lies within ``half_width`` of ``phase + k · period``."""
+
+    angle: float
+    period: float
+    half_width: float
+    phase: float = 0.0
+
+    def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Within ``half_width`` of a bar's centre line."""
+        offset = np.multiply(x, np.cos(self.angle)) + np.multiply(y, np.sin(self.angle)) - self.phase
+        return np.abs(offset - self.period * np.round(offset / self.period)) <= self.half_width
+
+    def bbox(self) -> None:
+        """Unbounded: bars are cut to size by the shape they sit in (:class:`Holed`)."""
+        return None
+
+
+@dataclass(frozen=True)
+class Spokes:
+    """``count`` rays from ``center``, evenly spaced from the direction ``angle`` (a wheel's spokes):
+    points within ``half_width`` of the nearest ray."""
+
+    center: tuple[float, float]
+    count: int
+    half_width: float
+    angle: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.count < 3:
+            raise ValueError(f"spokes need count >= 3 (the nearest ray then lies ahead), got {self.count}")
+
+    def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Distance to the nearest ray at most ``half_width``."""
+        dx, dy = np.subtract(x, self.center[0]), np.subtract(y, self.center[1])
+        sector = 2 * np.pi / self.count
+        within = np.mod(np.arctan2(dy, dx) - self.angle, sector)
+        apart = np.minimum(within, sector - within)  # <= pi / count: the nearest ray is ahead of the point
+        return np.hypot(dx, dy) * np.sin(apart) <= self.half_width
+
+    def bbox(self) -> None:
+        """Unbounded: spokes are cut to size by the shape they sit in (:class:`Holed`)."""
+        return None
