@@ -307,3 +307,15 @@ def test_lattice_probability_is_checked_and_only_for_v2_clutter():
     for kwargs in ({"generator": "v1"}, {"layout": "driving"}):
         with pytest.raises(ValueError, match="lattice_p is an option of generator='v2' with layout='clutter'"):
             random_scene(np.random.default_rng(0), SIZE, lattice_p=0.5, **kwargs)
+
+
+def test_synth_command_writes_lattices_and_refuses_them_elsewhere(tmp_path, capsys):
+    out = tmp_path / "lattices"
+    assert main(["synth", "--out", str(out), "--n", "1", "--size", "64x128", "--seed", "3", "--max-disp", "48",
+                 "--lattices", "1", "--no-photometric"]) == 0
+    expected = generate_pair(np.random.default_rng((3, 0)), SIZE, MAX_DISP, photometric=False, lattice_p=1.0)
+    np.testing.assert_array_equal(read_pfm(out / "disp" / "000000.pfm"), expected["disparity"])
+    for extra, message in ((["--lattices", "2"], "--lattices must be a probability"),
+                           (["--lattices", "0.5", "--layout", "driving"], "--lattices is an option of --generator v2")):
+        assert main(["synth", "--out", str(tmp_path / "x"), "--n", "1", *extra]) == 2
+        assert message in capsys.readouterr().err

@@ -54,6 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--photo-dir", metavar="DIR",
                         help="with --photos: the photographs to take (every image in DIR; default: "
                              "scikit-image's bundled ones)")
+    parser.add_argument("--lattices", type=float, default=0.0, metavar="P",
+                        help="v2 clutter: the probability that an object is a lattice, a wheel with spokes or a "
+                             "grating of bars, what lies behind showing between them (default 0)")
     parser.add_argument("--no-photometric", action="store_true",
                         help="ideal cameras: no camera model (v2) or per-view jitter (v1)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
@@ -95,6 +98,11 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"{flag} must be a probability in [0, 1], got {value}")
         if value and args.layout != "driving":
             raise InputError(f"{flag} is an option of --layout driving ({what})")
+    if not 0.0 <= args.lattices <= 1.0:
+        raise InputError(f"--lattices must be a probability in [0, 1], got {args.lattices}")
+    if args.lattices and (args.generator != "v2" or args.layout != "clutter"):
+        raise InputError("--lattices is an option of --generator v2 --layout clutter (wheels and gratings among "
+                         "its objects)")
     if args.photo_dir is not None:
         if not args.photos:
             raise InputError("--photo-dir needs --photos P > 0 (the probability that a surface carries a photograph)")
@@ -105,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     dataset = SyntheticStereo(args.n, parse_size(args.size), args.seed, args.max_disp,
                               photometric=not args.no_photometric, generator=args.generator,
                               layout=args.layout, see_through_p=args.see_through, reflection_p=args.reflections,
-                              furniture_p=args.furniture, photo_p=args.photos, photo_dir=args.photo_dir)
+                              furniture_p=args.furniture, photo_p=args.photos, photo_dir=args.photo_dir,
+                              lattice_p=args.lattices)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")
