@@ -101,6 +101,8 @@ def test_training_data_mix_is_described_by_share_and_source():
     glass[0]["options"]["photo_dir"] = "photos"
     assert describe_training_data(glass) == \
         "100 % synthetic (generator v2, driving layout, photo textures p=0.5 from photos)"
+    real = [{"name": "folder", "root": "real", "weight": 1.0, "scale_fits_crop": True, "occlusion_p": 0.5}]
+    assert describe_training_data(real) == "100 % folder real + scaled to fill the crop + right-view occlusion p=0.5"
     clutter = [{"name": "synthetic", "weight": 1.0, "options": {"generator": "v2", "lattice_p": 0.25}}]
     assert describe_training_data(clutter) == "100 % synthetic (generator v2, lattices p=0.25)"
     assert describe_training_data([{"name": "synthetic", "weight": None, "options": {}}]) == \

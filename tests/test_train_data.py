@@ -132,6 +132,13 @@ def test_crop_larger_than_a_folder_sample_fails_when_the_config_is_checked(helpe
     validate_config(config_from_dict(padded))
     left, _, disparity = as_sample(build_dataset(config_from_dict(padded).train_data[0])[0])
     assert left.shape == (3, 16, 48) and (disparity[:, 40:] == 0).all()
+    # Scaled up to fill the crop instead: 24x40 at scale 0.8-1.2 becomes at least 29x48, no padding.
+    fitted = {**raw, "train_data": {**raw["train_data"], "scale": [0.8, 1.2], "scale_fits_crop": True}}
+    validate_config(config_from_dict(fitted))
+    left, _, disparity = as_sample(build_dataset(config_from_dict(fitted).train_data[0])[0])
+    assert left.shape == (3, 16, 48) and torch.allclose(disparity, torch.tensor(3.0 * 48 / 40), atol=1e-4)
+    with pytest.raises(ConfigError, match=r"train_data.0.scale_fits_crop needs both scale and crop"):
+        validate_config(config_from_dict({**raw, "train_data": {**raw["train_data"], "scale_fits_crop": True}}))
 
 
 def test_describe_sample_names_the_file_through_mixes_and_concatenations(tmp_path):

@@ -224,6 +224,18 @@ def test_random_scale_draws_within_its_range_and_rejects_bad_ranges():
         T.RandomScale((1.2, 0.9))
 
 
+def test_random_scale_with_a_minimum_size_scales_small_samples_up_to_it():
+    # A 40x60 sample at factor 0.5 would be 20x30: with min_size (32, 64) it becomes 43x64.
+    left, _, disparity, valid = T.RandomScale((0.5, 0.5), min_size=(32, 64))(*_ramp_sample())
+    assert left.shape == (3, 43, 64)
+    assert torch.allclose(disparity[valid], torch.tensor(8.0 * 64 / 60), atol=1e-4)
+    # Where the drawn factor already fits, the minimum changes nothing (the same draws).
+    plain = T.RandomScale((0.8, 1.25), generator=_generator(4))
+    fitted = T.RandomScale((0.8, 1.25), generator=_generator(4), min_size=(16, 16))
+    for _ in range(5):
+        assert all(torch.equal(a, b) for a, b in zip(plain(*_ramp_sample()), fitted(*_ramp_sample())))
+
+
 def test_vertical_flip_flips_everything_or_nothing():
     sample = _sample()
     flipped = T.RandomVerticalFlip(p=1.0)(*sample)

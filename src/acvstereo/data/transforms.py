@@ -134,18 +134,26 @@ class RandomScale:
     lands nearest to it (the nearer surface where several do). Sparse ground truth (KITTI's LiDAR,
     ~20 % of the pixels) would otherwise keep only its dense patches: a quarter of its points, the
     cars' fitted models rather than the scattered background. Apply before the crop.
+
+    ``min_size`` (H, W): a sample the drawn factor would make smaller than that is scaled just enough
+    to reach it (RAFT-Stereo's augmentor does so for its crop), so that a crop of that size needs no
+    padding.
     """
 
-    def __init__(self, scale: tuple[float, float] = (0.8, 1.25), generator: torch.Generator | None = None) -> None:
+    def __init__(self, scale: tuple[float, float] = (0.8, 1.25), generator: torch.Generator | None = None,
+                 min_size: tuple[int, int] | None = None) -> None:
         low, high = float(scale[0]), float(scale[1])
         if not 0 < low <= high:
             raise InputError(f"scale range must be 0 < low <= high, got {scale}")
         self.log_range = (math.log(low), math.log(high))
         self.generator = generator
+        self.min_size = min_size
 
     def __call__(self, left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, valid: torch.Tensor) -> Sample:
         factor = math.exp(_uniform(*self.log_range, self.generator))
         height, width = left.shape[-2:]
+        if self.min_size is not None:
+            factor = max(factor, self.min_size[0] / height, self.min_size[1] / width)
         size = (max(round(height * factor), 1), max(round(width * factor), 1))
         if size == (height, width):
             return left, right, disparity, valid

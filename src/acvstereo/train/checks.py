@@ -211,6 +211,8 @@ def _check_data(data: DataConfig, where: str, check_paths: bool) -> None:
         raise ConfigError(f"{where}.crop must be [height, width] (positive), got {data.crop}")
     if data.scale is not None and (len(data.scale) != 2 or not 0 < data.scale[0] <= data.scale[1]):
         raise ConfigError(f"{where}.scale must be [low, high] with 0 < low <= high, got {data.scale}")
+    if data.scale_fits_crop and (data.scale is None or data.crop is None):
+        raise ConfigError(f"{where}.scale_fits_crop needs both scale and crop (it raises the scale to fill the crop)")
     if not 0 <= data.vflip_p <= 1:
         raise ConfigError(f"{where}.vflip_p must be a probability in [0, 1], got {data.vflip_p}")
     if data.camera_jitter < 0:
@@ -232,7 +234,8 @@ def _check_data(data: DataConfig, where: str, check_paths: bool) -> None:
         raise ConfigError(f"{where}.root must be set for dataset {data.name!r}")
     if check_paths and not Path(data.root).is_dir():
         raise ConfigError(f"{where}.root: dataset root not found: {data.root}")
-    if check_paths and data.name in SIZED_DATASETS and data.crop is not None and not data.pad_if_smaller:
+    if (check_paths and data.name in SIZED_DATASETS and data.crop is not None and not data.pad_if_smaller
+            and not data.scale_fits_crop):
         _check_crop_fits(data, where)
 
 

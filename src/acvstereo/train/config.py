@@ -48,7 +48,8 @@ class DataConfig:
 
     ``options`` go to the dataset's constructor (e.g. ``n``/``size`` for ``synthetic``, ``names`` /
     ``exclude`` for ``folder``). Augmentation, in the order applied: ``scale`` (log-uniform resize
-    range, disparities scaled with it), the crop (``pad_if_smaller`` pads samples smaller than it),
+    range, disparities scaled with it; ``scale_fits_crop`` scales a sample up where the drawn factor
+    would leave it smaller than the crop), the crop (``pad_if_smaller`` pads samples smaller than it),
     ``vflip_p`` (both views upside down), ``camera_jitter`` (strength of mild shared colour changes),
     ``photometric`` (the released strong asymmetric jitter), ``occlusion_p``.
     ``weight`` (training data): the share of training samples drawn from this dataset; give it to
@@ -63,6 +64,7 @@ class DataConfig:
     kitti_crop_rule: bool = False
     pad_if_smaller: bool = False
     scale: list[float] | None = None
+    scale_fits_crop: bool = False
     vflip_p: float = 0.0
     camera_jitter: float = 0.0
     photometric: bool = False

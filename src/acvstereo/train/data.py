@@ -30,7 +30,8 @@ def build_transform(data: DataConfig) -> Callable:
 
     steps: list[Callable] = []
     if data.scale is not None:
-        steps.append(transforms.RandomScale(tuple(data.scale)))
+        fit = tuple(data.crop) if data.scale_fits_crop else None
+        steps.append(transforms.RandomScale(tuple(data.scale), min_size=fit))
     if data.crop is not None:
         height, width = data.crop
         if data.crop_mode == "random":

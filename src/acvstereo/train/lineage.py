@@ -119,8 +119,9 @@ def _scene_options(options: Mapping[str, Any]) -> str:
 def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
     """The mix of a config's ``train_data`` entries, e.g.
     ``"65 % folder ../shared/data/real_train, 35 % synthetic (generator v2)"``; a folder entry that
-    keeps only some scenes (``options.names``) names them, and an entry with the released occlusion
-    augmentation says so (``+ right-view occlusion p=0.5``)."""
+    keeps only some scenes (``options.names``) names them, and an entry with ``scale_fits_crop`` or
+    the released occlusion augmentation says so (``+ scaled to fill the crop``, ``+ right-view
+    occlusion p=0.5``)."""
     total = sum(entry.get("weight") or 1.0 for entry in train_data)
     parts = []
     for entry in train_data:
@@ -134,6 +135,8 @@ def describe_training_data(train_data: Sequence[Mapping[str, Any]]) -> str:
             what = f"{name} {entry['root']}" if entry.get("root") else name
             names = (entry.get("options") or {}).get("names")
             what += f" ({', '.join(names)})" if names else ""
+        if entry.get("scale_fits_crop"):
+            what += " + scaled to fill the crop"
         if entry.get("occlusion_p"):
             what += f" + right-view occlusion p={entry['occlusion_p']}"
         parts.append(f"{share:.0f} % {what}")
