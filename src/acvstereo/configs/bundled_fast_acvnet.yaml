@@ -113,6 +113,8 @@
 # (occlusion_p 0.5 on the two real entries), for Motorcycle's occluded pixels.
 # At step 3,750: 12.07 / 5.55 / 7.89 / 10.27, selection 8.50 (best, exported: 14,700 steps in all);
 # KITTI 8.2 -> 7.9 (the KITTI 2012 frame 6.2 -> 5.7), Motorcycle unchanged. The run continues.
+# Eighteenth session (same machine, resumed at step 3,750): at step 4,000 11.82 / 5.26 / 7.80 / 10.18,
+# selection 8.29 (best): still falling in every real domain, so the occlusion segment continues.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
