@@ -115,6 +115,14 @@
 # KITTI 8.2 -> 7.9 (the KITTI 2012 frame 6.2 -> 5.7), Motorcycle unchanged. The run continues.
 # Eighteenth session (same machine, resumed at step 3,750): at step 4,000 11.82 / 5.26 / 7.80 / 10.18,
 # selection 8.29 (best): still falling in every real domain, so the occlusion segment continues.
+# At 4,250 / 4,500: 11.67 / 5.20 / 7.78 / 10.07, 11.70 / 5.25 / 7.86 / 10.23; selection 8.22 (best),
+# 8.27: flat after 1,000 steps (8.66 -> 8.22), Motorcycle still 10.1-10.3. There, 4.3 of its 10.3
+# points lie around the two wheels and the bench, three quarters of them predicted too near: the
+# background seen between the spokes and the slats is matched at the foreground's disparity. So from
+# step 4,500 (stated before the restart; the run continuing from its last checkpoint, optimiser and
+# moving average kept) the one change: the v2 clutter scenes get lattices (lattice_p 0.3: an object
+# is a wheel with spokes or a grating of bars, what lies behind showing between them; ~12 % of their
+# pixels are seen through a lattice; docs/synthetic.md); occlusion, lr, mix and all else unchanged.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -159,7 +167,7 @@ train_data:
     weight: 0.2
     crop: [256, 512]
     camera_jitter: 0.5
-    options: {n: 100000, size: [288, 544], max_disp: 128, seed: 0, generator: v2}
+    options: {n: 100000, size: [288, 544], max_disp: 128, seed: 0, generator: v2, lattice_p: 0.3}
   - name: synthetic
     weight: 0.25
     crop: [256, 512]
