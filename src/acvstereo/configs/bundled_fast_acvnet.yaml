@@ -123,6 +123,9 @@
 # moving average kept) the one change: the v2 clutter scenes get lattices (lattice_p 0.3: an object
 # is a wheel with spokes or a grating of bars, what lies behind showing between them; ~12 % of their
 # pixels are seen through a lattice; docs/synthetic.md); occlusion, lr, mix and all else unchanged.
+# At 4,750 / 5,000: 11.70 / 5.27 / 7.95 / 10.22, 11.66 / 5.34 / 7.89 / 10.30; selection 8.31, 8.30;
+# the synthetic streets 13.0, 12.7 (13.3-13.6 before). Exported: step 4,250 (selection 8.22, 15,200
+# steps in all). The lattice segment continues (two validations are too few to judge it).
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
