@@ -262,11 +262,9 @@ def test_bars_and_spokes_shapes():
 
 
 def _lattice_layers(scene: StereoScene) -> list[int]:
-    """Indices of the layers that are lattices: a frame whose hole is crossed by bars or spokes."""
-    def crossed(shape) -> bool:
-        return isinstance(shape, (Bars, Spokes)) or isinstance(shape, Holed) and (crossed(shape.hole) or
-                                                                                 crossed(shape.outer))
-    return [i for i, layer in enumerate(scene.layers) if isinstance(layer.shape, Holed) and crossed(layer.shape.hole)]
+    """Indices of the layers that are lattices: a frame whose hole is an opening cut by bars or spokes."""
+    return [i for i, layer in enumerate(scene.layers) if isinstance(layer.shape, Holed)
+            and isinstance(layer.shape.hole, Holed) and isinstance(layer.shape.hole.hole, (Bars, Spokes))]
 
 
 def test_lattices_show_what_lies_behind_between_their_bars():

@@ -172,6 +172,7 @@ class Holed:
         """The outer shape's bounds."""
         return self.outer.bbox()
 
+
 @dataclass(frozen=True)
 class Bars:
     """Parallel straight bars without end (the slats of a grating or a bench back): points whose
