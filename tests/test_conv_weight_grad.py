@@ -7,13 +7,15 @@ import pytest
 import torch
 from torch import nn
 
-from acvstereo import precision
+from acvstereo import conv_weight_grad, precision
 from acvstereo.conv_weight_grad import conv3x3_forward, routes_weight_grad, shifted_weight_grad
+from acvstereo.modules.conv3d import Conv3d
 
 
 def _autograd_weight_grad(x: torch.Tensor, weight: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
     weight = weight.detach().requires_grad_()
-    nn.functional.conv2d(x, weight, padding=1).backward(grad_out)
+    convolution = nn.functional.conv2d if x.dim() == 4 else nn.functional.conv3d
+    convolution(x, weight, padding=1).backward(grad_out)
     return weight.grad
 
 
@@ -31,30 +33,60 @@ def test_shifted_weight_grad_equals_the_convolutions(shape, layout):
     torch.testing.assert_close(grad, _autograd_weight_grad(x, weight, grad_out), rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("shape", [(2, 32, 16, 4, 5, 7), (1, 3, 2, 1, 1, 1), (2, 5, 8, 2, 9, 3)])
+@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last_3d])
+def test_shifted_weight_grad_equals_the_3d_convolutions(shape, layout):
+    n, c, o, d, h, w = shape
+    torch.manual_seed(0)
+    x = torch.randn(n, c, d, h, w).contiguous(memory_format=layout)
+    grad_out = torch.randn(n, o, d, h, w).contiguous(memory_format=layout)
+    weight = torch.randn(o, c, 3, 3, 3)
+    grad = shifted_weight_grad(x, grad_out)
+    assert grad.shape == (o, c, 3, 3, 3)
+    assert grad.is_contiguous(memory_format=torch.channels_last_3d)
+    torch.testing.assert_close(grad, _autograd_weight_grad(x, weight, grad_out), rtol=1e-4, atol=1e-4)
+
+
+def test_shifted_weight_grad_spans_several_row_chunks(monkeypatch):
+    monkeypatch.setattr(conv_weight_grad, "_CHUNK_ROWS", 7)
+    torch.manual_seed(2)
+    x, grad_out = torch.randn(2, 4, 3, 5, 6), torch.randn(2, 3, 3, 5, 6)
+    torch.testing.assert_close(shifted_weight_grad(x, grad_out),
+                               _autograd_weight_grad(x, torch.randn(3, 4, 3, 3, 3), grad_out), rtol=1e-4, atol=1e-4)
+
+
 def test_routes_only_wide_3x3_stride_1_convolutions():
     assert routes_weight_grad(nn.Conv2d(32, 48, 3, padding=1))
     assert routes_weight_grad(nn.Conv2d(64, 64, 3, padding=1, bias=False))
+    assert routes_weight_grad(nn.Conv3d(32, 16, 3, padding=1, bias=False))
+    assert routes_weight_grad(nn.Conv3d(48, 31, 3, padding=1))
+    assert routes_weight_grad(Conv3d(32, 16, 3, padding=1, bias=False))
     for module in (nn.Conv2d(16, 64, 3, padding=1), nn.Conv2d(64, 16, 3, padding=1),
+                   nn.Conv3d(32, 32, 3, padding=1), nn.Conv3d(24, 16, 3, padding=1), nn.Conv3d(32, 8, 3, padding=1),
+                   nn.Conv3d(32, 16, 3, stride=2, padding=1), nn.Conv3d(32, 16, (1, 3, 3), padding=(0, 1, 1)),
                    nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.Conv2d(64, 64, 3, padding=2, dilation=2),
                    nn.Conv2d(64, 64, 3, padding=1, groups=2), nn.Conv2d(64, 64, 1),
                    nn.Conv2d(64, 64, 3), nn.Conv2d(64, 64, 3, padding=1, padding_mode="reflect"),
-                   nn.ConvTranspose2d(64, 64, 3, padding=1), nn.Conv3d(64, 64, 3, padding=1), nn.Linear(64, 64)):
+                   nn.ConvTranspose2d(64, 64, 3, padding=1), nn.ConvTranspose3d(32, 16, 3, padding=1),
+                   nn.Conv3d(64, 64, 3, padding=1), nn.Linear(64, 64)):
         assert not routes_weight_grad(module), module
 
 
-def _routed_pair(bias: bool) -> tuple[nn.Conv2d, nn.Conv2d]:
+def _routed_pair(bias: bool, convolution: type = nn.Conv2d, out_channels: int = 32) -> tuple[nn.Module, nn.Module]:
     torch.manual_seed(1)
-    plain = nn.Conv2d(32, 32, 3, padding=1, bias=bias)
-    routed = nn.Conv2d(32, 32, 3, padding=1, bias=bias)
+    plain = convolution(32, out_channels, 3, padding=1, bias=bias)
+    routed = convolution(32, out_channels, 3, padding=1, bias=bias)
     routed.load_state_dict(plain.state_dict())
     routed.forward = types.MethodType(conv3x3_forward, routed)
     return plain, routed
 
 
 @pytest.mark.parametrize("bias", [True, False])
-def test_routed_forward_gives_the_same_outputs_and_gradients(bias):
-    plain, routed = _routed_pair(bias)
-    x = torch.randn(2, 32, 6, 10).contiguous(memory_format=torch.channels_last)
+@pytest.mark.parametrize("convolution, out_channels, shape, layout", [
+    (nn.Conv2d, 32, (2, 32, 6, 10), torch.channels_last), (nn.Conv3d, 16, (2, 32, 3, 6, 10), torch.channels_last_3d)])
+def test_routed_forward_gives_the_same_outputs_and_gradients(bias, convolution, out_channels, shape, layout):
+    plain, routed = _routed_pair(bias, convolution, out_channels)
+    x = torch.randn(shape).contiguous(memory_format=layout)
     results = []
     for module in (plain, routed):
         inputs = x.clone().requires_grad_()
