@@ -168,9 +168,9 @@ def prepare_model(model: nn.Module, precision: str) -> nn.Module:
     convolutions before them and the activations after its convolutions fused into them
     (:mod:`acvstereo.fusion`): prepared that way it is for inference only. Strided depthwise 2D
     convolutions run in fp32 while they record gradients under CPU bf16 autocast (training). A model
-    in train mode on a CPU without AVX-512 gets the weight gradient of its wide 3x3 2D and thin-output 3x3x3 convolutions
-    as matrix products (:mod:`acvstereo.conv_weight_grad`; oneDNN's AVX2 kernel for it is the slow
-    one; AVX-512 CPUs have other kernels, not measured).
+    in train mode on a CPU without AVX-512 gets the weight gradient of its wide 3x3 2D and
+    thin-output 3x3x3 convolutions as matrix products (:mod:`acvstereo.conv_weight_grad`; oneDNN's
+    AVX2 kernels for it are the slow ones; AVX-512 CPUs have other kernels, not measured).
     """
     _check_name(precision)
     if precision == "fp32":
