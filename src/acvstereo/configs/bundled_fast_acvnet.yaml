@@ -126,6 +126,15 @@
 # At 4,750 / 5,000: 11.70 / 5.27 / 7.95 / 10.22, 11.66 / 5.34 / 7.89 / 10.30; selection 8.31, 8.30;
 # the synthetic streets 13.0, 12.7 (13.3-13.6 before). Exported: step 4,250 (selection 8.22, 15,200
 # steps in all). The lattice segment continues (two validations are too few to judge it).
+# Nineteenth session (same machine, resumed at step 5,000): at 5,250 11.69 / 5.23 / 7.75 / 10.41,
+# selection 8.22 (the best, 8.217, not beaten): KITTI at its lowest, but Motorcycle, which the
+# lattices were for, 10.22 / 10.30 / 10.41 over the segment. Since the thirteenth session the
+# Middlebury-2001/2005/2006 training scenes (19 of the 41, 417-465 px wide) have been narrower than
+# the 512-px crop at most drawn scales, so 70-96 % of their crops were padded with black (10-18 % of
+# each crop). So from step 5,250 (stated before the restart; the run continuing from its last
+# checkpoint, optimiser and moving average kept) the one change: the real entry scales such a
+# sample up just enough to fill the crop (scale_fits_crop, RAFT-Stereo's rule) instead of padding
+# it; lattices, occlusion, lr, mix and all else unchanged.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -148,6 +157,7 @@ train_data:
     root: ../shared/data/real_train
     weight: 0.50
     scale: [0.8, 1.25]
+    scale_fits_crop: true
     crop: [256, 512]
     pad_if_smaller: true
     vflip_p: 0.2
