@@ -135,6 +135,9 @@
 # checkpoint, optimiser and moving average kept) the one change: the real entry scales such a
 # sample up just enough to fill the crop (scale_fits_crop, RAFT-Stereo's rule) instead of padding
 # it; lattices, occlusion, lr, mix and all else unchanged.
+# At 5,500 / 5,750 / 6,000: 11.58 / 5.19 / 7.80 / 10.32, 11.82 / 5.11 / 7.94 / 10.29, 11.75 / 5.11 /
+# 7.85 / 10.21; selection 8.19 (best, exported: 16,450 steps in all), 8.29, 8.24. The lr halves at
+# step 6,000 as scheduled; the run continues.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
