@@ -41,22 +41,16 @@ _CHUNK_ROWS = 8192
 _LAYOUTS = {2: torch.channels_last, 3: torch.channels_last_3d}
 
 
-def _padded_rows(t: torch.Tensor) -> torch.Tensor:
-    """``[N, C, *S]`` -> ``[N·Π(S+2), C]``, zero-padded by one on both sides of every spatial axis."""
+def _padded_channels_last(t: torch.Tensor) -> torch.Tensor:
+    """``[N, C, *S]`` -> a contiguous ``[N, *(S+2), C]``, zero-padded by one on both sides of every
+    spatial axis."""
     spatial = t.dim() - 2
-    rows = t.new_empty(t.shape[0], *(size + 2 for size in t.shape[2:]), t.shape[1])
-    rows[(slice(None),) + (slice(1, -1),) * spatial] = t.movedim(1, -1)
+    padded = t.new_empty(t.shape[0], *(size + 2 for size in t.shape[2:]), t.shape[1])
+    padded[(slice(None),) + (slice(1, -1),) * spatial] = t.movedim(1, -1)
     for axis in range(1, 1 + spatial):  # only the border: zeroing all of it first took as long as the copy
-        rows.select(axis, 0).zero_()
-        rows.select(axis, -1).zero_()
-    return rows.view(-1, t.shape[1])
-
-
-def _row_strides(padded_sizes: list[int]) -> list[int]:
-    strides = [1]
-    for size in reversed(padded_sizes[1:]):
-        strides.insert(0, strides[0] * size)
-    return strides
+        padded.select(axis, 0).zero_()
+        padded.select(axis, -1).zero_()
+    return padded
 
 
 def shifted_weight_grad(x: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
@@ -64,8 +58,9 @@ def shifted_weight_grad(x: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor
     stride-1, padding-1, ungrouped 2D (3D) convolution with input ``x`` ``[N, C, *S]`` and output
     gradient ``grad_out`` ``[N, O, *S]``."""
     spatial, out_channels = x.dim() - 2, grad_out.shape[1]
-    x_rows, g_rows = _padded_rows(x), _padded_rows(grad_out)
-    strides = _row_strides([size + 2 for size in x.shape[2:]])
+    x_padded = _padded_channels_last(x)
+    x_rows, g_rows = x_padded.view(-1, x.shape[1]), _padded_channels_last(grad_out).view(-1, out_channels)
+    strides = [stride // x.shape[1] for stride in x_padded.stride()[1:-1]]  # in rows
     # The first unpadded position's row, and the largest tap offset. Output rows [first, last) hold
     # every unpadded position and one more on each side (the last axis's shifts of dY); the rows of
     # X they are multiplied with stay inside the padded tensor, and the rows outside unpadded
@@ -93,12 +88,13 @@ def routes_weight_grad(module: nn.Module) -> bool:
     if type(module) not in (nn.Conv2d, nn.Conv3d, Conv3d):
         return False
     spatial = len(module.kernel_size)
-    wide = module.out_channels in _OUTPUTS_3D if spatial == 3 else module.out_channels >= _MIN_CHANNELS
+    outputs = module.out_channels
+    routed_outputs = outputs in _OUTPUTS_3D if spatial == 3 else outputs >= _MIN_CHANNELS
     return (
         module.kernel_size == (3,) * spatial and module.stride == (1,) * spatial
         and module.padding == (1,) * spatial and module.dilation == (1,) * spatial
         and module.groups == 1 and module.padding_mode == "zeros"
-        and module.in_channels >= _MIN_CHANNELS and wide
+        and module.in_channels >= _MIN_CHANNELS and routed_outputs
     )
 
 
@@ -120,7 +116,8 @@ class _Conv3x3(torch.autograd.Function):
         grad_x = grad_w = grad_b = None
         if ctx.needs_input_grad[0]:
             flipped = weight.flip(tuple(range(2, 2 + spatial))).transpose(0, 1)
-            grad_x = _convolution(spatial)(grad_out, flipped.contiguous(memory_format=_LAYOUTS[spatial]), padding=1)
+            flipped = flipped.contiguous(memory_format=_LAYOUTS[spatial])
+            grad_x = _convolution(spatial)(grad_out, flipped, padding=1)
         if ctx.needs_input_grad[1]:
             grad_w = shifted_weight_grad(x, grad_out)
         if ctx.needs_input_grad[2]:  # False where there is no bias
