@@ -6,7 +6,7 @@ import torch
 
 from acvstereo.modules import volumes
 from acvstereo.modules.chunking import row_chunks
-from acvstereo.modules.layout import is_channels_last
+from acvstereo.modules.layout import channels_last_format, is_channels_last
 from acvstereo.modules.volumes import (
     concat_volume,
     groupwise_correlation_volume,
@@ -138,3 +138,9 @@ def test_is_channels_last_tells_the_fast_path_layouts():
     assert is_channels_last(volume.contiguous(memory_format=torch.channels_last_3d))
     assert not is_channels_last(torch.randn(1, 1, 4, 5).contiguous(memory_format=torch.channels_last))  # both
     assert not is_channels_last(torch.randn(3, 4))
+
+
+def test_channels_last_format_names_the_layout_of_4d_and_5d_tensors():
+    assert channels_last_format(4) is torch.channels_last
+    assert channels_last_format(5) is torch.channels_last_3d
+    assert channels_last_format(3) is None and channels_last_format(6) is None

@@ -27,6 +27,7 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 
 from .modules.conv3d import Conv3d
+from .modules.layout import channels_last_format
 
 __all__ = ["shifted_weight_grad", "routes_weight_grad", "conv3x3_forward"]
 
@@ -38,7 +39,6 @@ _MIN_CHANNELS = 32
 _OUTPUTS_3D = range(16, 32)
 # Rows per product: both operands stay in cache across the taps (8,192 measured best of 8k-32k).
 _CHUNK_ROWS = 8192
-_LAYOUTS = {2: torch.channels_last, 3: torch.channels_last_3d}
 
 
 def _padded_channels_last(t: torch.Tensor) -> torch.Tensor:
@@ -80,7 +80,7 @@ def shifted_weight_grad(x: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor
         for tap, offset in zip(taps, offsets):
             tap.addmm_(g_t, x_rows[start + offset:stop + offset])
     grad = taps.view(*(3,) * spatial, out_channels, x.shape[1]).movedim((-2, -1), (0, 1))
-    return grad.contiguous(memory_format=_LAYOUTS[spatial])
+    return grad.contiguous(memory_format=channels_last_format(x.dim()))
 
 
 def routes_weight_grad(module: nn.Module) -> bool:
@@ -116,7 +116,7 @@ class _Conv3x3(torch.autograd.Function):
         grad_x = grad_w = grad_b = None
         if ctx.needs_input_grad[0]:
             flipped = weight.flip(tuple(range(2, 2 + spatial))).transpose(0, 1)
-            flipped = flipped.contiguous(memory_format=_LAYOUTS[spatial])
+            flipped = flipped.contiguous(memory_format=channels_last_format(x.dim()))
             grad_x = _convolution(spatial)(grad_out, flipped, padding=1)
         if ctx.needs_input_grad[1]:
             grad_w = shifted_weight_grad(x, grad_out)

@@ -26,6 +26,7 @@ from torch import nn
 
 from .conv_weight_grad import conv3x3_forward, routes_weight_grad
 from .fusion import CONVOLUTION_TYPES, fold_batchnorm, fuse_conv_activation
+from .modules.layout import channels_last_format
 
 __all__ = [
     "training_precision",
@@ -150,7 +151,7 @@ def autocast(precision: str, device: torch.device | str = "cpu") -> contextlib.A
 
 
 def _channels_last(x: torch.Tensor) -> torch.Tensor:
-    layout = {4: torch.channels_last, 5: torch.channels_last_3d}.get(x.dim())
+    layout = channels_last_format(x.dim())
     return x if layout is None else x.contiguous(memory_format=layout)
 
 
