@@ -10,6 +10,7 @@ from torch import nn
 from acvstereo import conv_weight_grad, precision
 from acvstereo.conv_weight_grad import conv3x3_forward, routes_weight_grad, shifted_weight_grad
 from acvstereo.modules.conv3d import Conv3d
+from acvstereo.modules.layout import channels_last_format
 
 
 def _autograd_weight_grad(x: torch.Tensor, weight: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
@@ -19,31 +20,19 @@ def _autograd_weight_grad(x: torch.Tensor, weight: torch.Tensor, grad_out: torch
     return weight.grad
 
 
-@pytest.mark.parametrize("shape", [(2, 32, 48, 5, 7), (1, 3, 2, 1, 1), (3, 8, 8, 2, 9)])
-@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last])
-def test_shifted_weight_grad_equals_the_convolutions(shape, layout):
-    n, c, o, h, w = shape
+@pytest.mark.parametrize("shape", [(2, 32, 48, 5, 7), (1, 3, 2, 1, 1), (3, 8, 8, 2, 9),  # n, c, o, *spatial
+                                   (2, 32, 16, 4, 5, 7), (1, 3, 2, 1, 1, 1), (2, 5, 8, 2, 9, 3)])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_shifted_weight_grad_equals_the_convolutions(shape, channels_last):
+    n, c, o, *spatial = shape
+    layout = channels_last_format(len(shape) - 1) if channels_last else torch.contiguous_format
     torch.manual_seed(0)
-    x = torch.randn(n, c, h, w).contiguous(memory_format=layout)
-    grad_out = torch.randn(n, o, h, w).contiguous(memory_format=layout)
-    weight = torch.randn(o, c, 3, 3)
+    x = torch.randn(n, c, *spatial).contiguous(memory_format=layout)
+    grad_out = torch.randn(n, o, *spatial).contiguous(memory_format=layout)
+    weight = torch.randn(o, c, *(3,) * len(spatial))
     grad = shifted_weight_grad(x, grad_out)
-    assert grad.shape == (o, c, 3, 3)
-    assert grad.is_contiguous(memory_format=torch.channels_last)
-    torch.testing.assert_close(grad, _autograd_weight_grad(x, weight, grad_out), rtol=1e-4, atol=1e-4)
-
-
-@pytest.mark.parametrize("shape", [(2, 32, 16, 4, 5, 7), (1, 3, 2, 1, 1, 1), (2, 5, 8, 2, 9, 3)])
-@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last_3d])
-def test_shifted_weight_grad_equals_the_3d_convolutions(shape, layout):
-    n, c, o, d, h, w = shape
-    torch.manual_seed(0)
-    x = torch.randn(n, c, d, h, w).contiguous(memory_format=layout)
-    grad_out = torch.randn(n, o, d, h, w).contiguous(memory_format=layout)
-    weight = torch.randn(o, c, 3, 3, 3)
-    grad = shifted_weight_grad(x, grad_out)
-    assert grad.shape == (o, c, 3, 3, 3)
-    assert grad.is_contiguous(memory_format=torch.channels_last_3d)
+    assert grad.shape == weight.shape
+    assert grad.is_contiguous(memory_format=channels_last_format(grad.dim()))
     torch.testing.assert_close(grad, _autograd_weight_grad(x, weight, grad_out), rtol=1e-4, atol=1e-4)
 
 
