@@ -138,6 +138,15 @@
 # At 5,500 / 5,750 / 6,000: 11.58 / 5.19 / 7.80 / 10.32, 11.82 / 5.11 / 7.94 / 10.29, 11.75 / 5.11 /
 # 7.85 / 10.21; selection 8.19 (best, exported: 16,450 steps in all), 8.29, 8.24. The lr halves at
 # step 6,000 as scheduled; the run continues.
+# Twentieth session (same machine, resumed at step 6,000): at 6,250 11.69 / 5.14 / 7.78 / 10.33,
+# selection 8.20. The model does not fit even its training data: the KITTI training frame is at
+# 6.9 % bad-2 (its far band, 10-20 px, 14 %), Middlebury-2014 training scenes at 5-30 % (Piano 15.3,
+# Jadeplant 30.3), half of their occluded pixels wrong, mostly too near; on Motorcycle the occluded
+# pixels between objects are 7.9 % of the pixels and 54 % wrong (4.3 of its 10.3 points). The one
+# lever that moved KITTI before is the KITTI frame's own entry (~0.4, tenth session). So from step
+# 6,250 (stated before the restart; the run continuing from its last checkpoint, optimiser and
+# moving average kept) the one change: that entry's share doubles to 10 % (taken from the real
+# entry, 50 -> 45 %); lr (3.125e-5), lattices, occlusion, scale-to-fit and all else unchanged.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -158,7 +167,7 @@ init_checkpoint: bundled
 train_data:
   - name: folder
     root: ../shared/data/real_train
-    weight: 0.50
+    weight: 0.45
     scale: [0.8, 1.25]
     scale_fits_crop: true
     crop: [256, 512]
@@ -172,7 +181,7 @@ train_data:
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
   - name: folder
     root: ../shared/data/real_train
-    weight: 0.05
+    weight: 0.10
     scale: [0.8, 1.25]
     crop: [256, 512]
     pad_if_smaller: true
