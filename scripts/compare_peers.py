@@ -5,8 +5,12 @@ Methods: the bundled Fast-ACVNet weights (or ``--checkpoint``), OpenCV StereoSGB
 through our checkpoint-exact ``psmnet``. Pairs: the validation scenes of the bundled recipe, by
 domain (Middlebury, ETH3D, KITTI), and the demo's Motorcycle pair. All fp32, every pixel with
 ground truth, full images; SGBM searches 1.2× the scene's largest true disparity (+16).
+``--scale S`` matches every pair of every method resized by S, as ``StereoMatcher.predict(...,
+scale=S)`` does (SGBM on the same resized images, its search range scaled too), each disparity
+brought back to the pair's size before it is scored.
 
     .venv/bin/python scripts/compare_peers.py --psmnet PATH/pretrained_model_KITTI2015.tar --json runs/peers.json
+    .venv/bin/python scripts/compare_peers.py --scale 1.5 --psmnet PATH/... --json runs/peers_scale1.5.json
 
 The model card (scripts/export_bundled_weights.py) shows this table; ``--json`` keeps every
 scene's numbers, and the export reuses a PSMNet entry from such a file instead of re-running it.
@@ -20,12 +24,13 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import torch
 
 from acvstereo.data import StereoFolder
 from acvstereo.demo import load_motorcycle, sgbm_disparity
 from acvstereo.metrics import score
 from acvstereo.precision import describe_hardware
-from acvstereo.predict import DEFAULT_MODEL, StereoMatcher
+from acvstereo.predict import DEFAULT_MODEL, StereoMatcher, resized_disparity, resized_images, scaled_size
 from acvstereo.train.config import TrainConfig, load_config
 
 DOMAINS = ("middlebury", "eth3d", "kitti")
@@ -51,15 +56,28 @@ def validation_pairs(config: TrainConfig) -> dict[str, list[tuple[str, np.ndarra
     return pairs
 
 
-def matcher_method(model: str = DEFAULT_MODEL, checkpoint: str | None = None) -> Method:
-    """A learned method through :class:`StereoMatcher` (fp32): the bundled weights by default."""
+def matcher_method(model: str = DEFAULT_MODEL, checkpoint: str | None = None, scale: float = 1.0) -> Method:
+    """A learned method through :class:`StereoMatcher` (fp32), matching at ``scale``: the bundled
+    weights by default."""
     matcher = StereoMatcher(model, checkpoint=checkpoint)
-    return lambda left, right, truth: matcher.predict(left, right).disparity
+    return lambda left, right, truth: matcher.predict(left, right, scale=scale).disparity
 
 
-def sgbm_method(left: np.ndarray, right: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """OpenCV StereoSGBM searching 1.2× the scene's largest true disparity (+16)."""
-    return sgbm_disparity(left, right, max_disp=int(np.nanmax(truth) * 1.2) + 16)
+def _resized_uint8(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """An H×W×3 uint8 image resized to ``size`` as :func:`resized_images` resizes a matched pair."""
+    tensor = torch.from_numpy(image).permute(2, 0, 1)[None].float()
+    return resized_images(tensor, size)[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+
+def sgbm_method(scale: float = 1.0) -> Method:
+    """OpenCV StereoSGBM searching 1.2× the scene's largest true disparity (+16), on the pair resized
+    by ``scale`` (the search range scaled with it), its disparity brought back to the pair's size."""
+    def run(left: np.ndarray, right: np.ndarray, truth: np.ndarray) -> np.ndarray:
+        size = scaled_size(scale, *truth.shape)
+        disparity = sgbm_disparity(_resized_uint8(left, size), _resized_uint8(right, size),
+                                   max_disp=int(np.nanmax(truth) * scale * 1.2) + 16)
+        return resized_disparity(torch.from_numpy(disparity), truth.shape).numpy()
+    return run
 
 
 def score_method(method: Method, pairs: dict[str, list]) -> dict[str, list[dict]]:
@@ -115,6 +133,7 @@ def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", help="our weights (default: the bundled ones)")
     parser.add_argument("--psmnet", help="the authors' PSMNet KITTI 2015 checkpoint (pretrained_model_KITTI2015.tar)")
+    parser.add_argument("--scale", type=float, default=1.0, help="match every pair resized by this (default 1)")
     parser.add_argument("--json", type=Path, help="write every scene's numbers here")
     return parser.parse_args()
 
@@ -122,14 +141,14 @@ def parse_args() -> argparse.Namespace:
 def main() -> None:
     args = parse_args()
     pairs = validation_pairs(load_config("bundled_fast_acvnet"))
-    methods = {"acvstereo bundled weights": score_method(matcher_method(checkpoint=args.checkpoint), pairs),
-               "OpenCV StereoSGBM": score_method(sgbm_method, pairs)}
+    methods = {"acvstereo bundled weights": score_method(matcher_method(checkpoint=args.checkpoint, scale=args.scale), pairs),
+               "OpenCV StereoSGBM": score_method(sgbm_method(args.scale), pairs)}
     if args.psmnet:
-        methods["PSMNet, authors' KITTI 2015 weights"] = score_method(matcher_method("psmnet", args.psmnet), pairs)
-    print(f"fp32 on {describe_hardware('cpu')}\n")
+        methods["PSMNet, authors' KITTI 2015 weights"] = score_method(matcher_method("psmnet", args.psmnet, args.scale), pairs)
+    print(f"fp32 on {describe_hardware('cpu')}, every pair matched at scale {args.scale:g}\n")
     print(domain_table(methods) + "\n\n" + scene_table(methods))
     if args.json:
-        args.json.write_text(json.dumps({"hardware": describe_hardware("cpu"), "methods": methods}, indent=1))
+        args.json.write_text(json.dumps({"hardware": describe_hardware("cpu"), "scale": args.scale, "methods": methods}, indent=1))
 
 
 if __name__ == "__main__":

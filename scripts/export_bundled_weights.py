@@ -173,9 +173,12 @@ def peer_scores(config: dict, checkpoint: Path, model: str, peers: Path | None) 
     entry of a ``compare_peers.py --json`` file where given (``method -> domain -> scenes``)."""
     pairs = validation_pairs(config_from_dict(config))
     methods = {"acvstereo (these weights)": score_method(matcher_method(model, str(checkpoint)), pairs),
-               "OpenCV StereoSGBM": score_method(sgbm_method, pairs)}
+               "OpenCV StereoSGBM": score_method(sgbm_method(), pairs)}
     if peers is not None:
-        recorded = json.loads(peers.read_text())["methods"]
+        recorded = json.loads(peers.read_text())
+        if recorded.get("scale", 1.0) != 1.0:
+            raise SystemExit(f"{peers} was matched at scale {recorded['scale']:g}; the card's tables are at scale 1")
+        recorded = recorded["methods"]
         methods.update({name: scores for name, scores in recorded.items() if "PSMNet" in name})
     return methods
 
