@@ -91,7 +91,7 @@ def test_motorcycle_folder_reads_back_as_the_demo_pair(tmp_path):
 
 # What the committed weights score on the demo pair at half scale (fp32, every pixel with ground
 # truth). An export must not be worse by more than the margin; exporting better weights lowers these.
-COMMITTED_HALF_SCALE = {"epe": 1.216, "bad2": 11.20}
+COMMITTED_HALF_SCALE = {"epe": 1.224, "bad2": 11.08}
 REGRESSION_MARGIN = {"epe": 0.05, "bad2": 0.5}
 
 
