@@ -147,6 +147,15 @@
 # 6,250 (stated before the restart; the run continuing from its last checkpoint, optimiser and
 # moving average kept) the one change: that entry's share doubles to 10 % (taken from the real
 # entry, 50 -> 45 %); lr (3.125e-5), lattices, occlusion, scale-to-fit and all else unchanged.
+# At 6,500 / 6,750 / 7,000 / 7,250: 11.74 / 5.06 / 7.60 / 10.32, 11.73 / 5.10 / 7.41 / 10.23, 11.78 /
+# 5.16 / 7.46 / 10.26, 11.77 / 5.22 / 7.38 / 10.17; selection 8.13, 8.08 (best, exported: 17,700 steps
+# in all), 8.13, 8.13: KITTI 7.8 -> 7.4 (the KITTI 2012 frame 5.8 -> 5.2), the rest flat. The run
+# continues in this segment.
+# Twenty-first session: the run folder and its optimiser were lost with the machine again (2 AVX2
+# EPYC cores, fp32 + channels-last). So a fresh run warm-starts from the committed weights (that step
+# 6,750, 17,700 steps in all) with a fresh Adam and moving average, the mix unchanged (the KITTI
+# frame at 10 %), at the lr the run had: 3.125e-5 after the 250-step warm-up (the thirteenth
+# session's fresh start used 6.25e-5, the lr of the segment before it), halving at step 6,000.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -227,9 +236,10 @@ stages:
   - name: finetune
     epochs: 400
     # The v3 run (sessions 9-12) started at 5e-4 and halved after 750, 1,000 and 1,250 steps, then
-    # moved between 6.25e-5 and 3.125e-5 (the history above). Since the thirteenth session's fresh
-    # start from the committed weights: 6.25e-5, halving at step 6,000 (epoch 24).
-    lr: 0.0000625
+    # moved between 6.25e-5 and 3.125e-5 (the history above). The thirteenth session's fresh start
+    # from the committed weights: 6.25e-5, halving at step 6,000 (epoch 24); the twenty-first
+    # session's: 3.125e-5, the same halving.
+    lr: 0.00003125
     # A run that starts from the committed weights gets a fresh Adam: at full lr that cost 0.3 px
     # of real validation EPE over the first 250 steps (2026-12-17), hence the warm-up.
     warmup_steps: 250
