@@ -156,6 +156,19 @@
 # 6,750, 17,700 steps in all) with a fresh Adam and moving average, the mix unchanged (the KITTI
 # frame at 10 %), at the lr the run had: 3.125e-5 after the 250-step warm-up (the thirteenth
 # session's fresh start used 6.25e-5, the lr of the segment before it), halving at step 6,000.
+# On this machine (an EPYC with AVX-512-BF16) amp: auto trains in bf16 autocast + channels-last
+# (~2.05 s per step against ~4.5-6 in fp32 on the AVX2 EPYC before), and validates in it: the
+# committed weights score 11.74 / 5.11 / 7.45 / 10.17 there (selection 8.10; fp32 8.08).
+# At 250 / 500 / 750 / 1,000: 11.80 / 5.10 / 7.54 / 10.31, 11.69 / 5.84 / 7.47 / 10.14, 11.77 / 5.32 /
+# 7.46 / 10.29, 12.20 / 5.71 / 7.33 / 10.30; selection 8.15, 8.33, 8.18, 8.41. Motorcycle, the one
+# target left, has stayed at 10.1-10.4 for 10,000 steps; it is a Middlebury 2014 scene, and of the
+# real entry's 41 training scenes the 7
+# Middlebury 2014 ones, the largest and most detailed, get 7.7 % of the samples and are the ones the
+# model fits worst (Piano 15.3 %, Jadeplant 30.3 % bad-2 on their own training images). So from step
+# 1,000 (stated before the restart; the run continuing from its last checkpoint, optimiser and
+# moving average kept) the one change: those 7 scenes get an entry of their own, 10 % of the mix
+# (taken from the real entry, 45 -> 35 %; the same augmentation), as the KITTI frame's entry did
+# for KITTI; lr, lattices, occlusion and all else unchanged.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
@@ -176,7 +189,7 @@ init_checkpoint: bundled
 train_data:
   - name: folder
     root: ../shared/data/real_train
-    weight: 0.45
+    weight: 0.35
     scale: [0.8, 1.25]
     scale_fits_crop: true
     crop: [256, 512]
@@ -188,6 +201,19 @@ train_data:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
+  - name: folder
+    root: ../shared/data/real_train
+    weight: 0.10
+    scale: [0.8, 1.25]
+    scale_fits_crop: true
+    crop: [256, 512]
+    pad_if_smaller: true
+    vflip_p: 0.2
+    camera_jitter: 1.0
+    occlusion_p: 0.5
+    options:
+      names: [mb2014Q_Adirondack, mb2014Q_Jadeplant, mb2014Q_Piano, mb2014Q_Pipes, mb2014Q_Playtable,
+              mb2014Q_Shelves, mb2014Q_Vintage]
   - name: folder
     root: ../shared/data/real_train
     weight: 0.10
