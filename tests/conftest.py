@@ -7,6 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from acvstereo.precision import _cpuinfo_field
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # Fixture pass rule (reference README): every output has >= 99 % of pixels within 1e-3 px.
@@ -22,8 +24,12 @@ REFERENCE_THREADS = 2
 # EPYC, measured) fast_acvnet's real-crop eval output has 98.4 % of pixels within 1e-3 px and the
 # train-mode noise outputs 8 % (median error 0.01 px). There an output that misses the rule must
 # still meet OTHER_KERNELS_MEDIAN_PX (a wrong layer or weight gives median errors of pixels), and
-# the test is reported as an expected failure with its numbers, never skipped.
+# the test is reported as an expected failure with its numbers, never skipped. ATen's kernel level
+# alone does not name those kernels: on an AMD EPYC with AVX-512 (Zen 4, measured) ATen also reports
+# AVX512, but oneDNN and MKL take other code paths on AMD CPUs, and fast_acvnet's real-crop eval
+# outputs have 98.9 % / 98.4 % of pixels within 1e-3 px; so the fixtures' kernels are Intel's AVX-512 ones.
 FIXTURE_CPU_CAPABILITY = "AVX512"
+FIXTURE_CPU_VENDOR = "GenuineIntel"
 OTHER_KERNELS_MEDIAN_PX = 0.05
 
 
@@ -56,9 +62,14 @@ def parity_fraction(ours: torch.Tensor, reference: torch.Tensor) -> float:
     return ((ours.float() - reference.float()).abs() <= PARITY_TOLERANCE_PX).float().mean().item()
 
 
+def cpu_kernels() -> str:
+    """ATen's kernel level and the CPU's vendor, e.g. ``"AVX512 (AuthenticAMD)"``."""
+    return f"{torch.backends.cpu.get_cpu_capability()} ({_cpuinfo_field('vendor_id') or 'unknown vendor'})"
+
+
 def fixture_kernels() -> bool:
     """Whether this CPU runs the kernels the fixtures were checked with (see FIXTURE_CPU_CAPABILITY)."""
-    return torch.backends.cpu.get_cpu_capability() == FIXTURE_CPU_CAPABILITY
+    return cpu_kernels() == f"{FIXTURE_CPU_CAPABILITY} ({FIXTURE_CPU_VENDOR})"
 
 
 def assert_parity(outputs: list[torch.Tensor], references: list[torch.Tensor], label: str) -> list[float]:
@@ -73,6 +84,6 @@ def assert_parity(outputs: list[torch.Tensor], references: list[torch.Tensor], l
     medians = [(o.float() - r.float()).abs().median().item() for o, r in zip(outputs, references)]
     assert all(m <= OTHER_KERNELS_MEDIAN_PX for m in medians), \
         f"{label}: parity fractions {fractions}, median errors {medians} px"
-    pytest.xfail(f"{label} on {torch.backends.cpu.get_cpu_capability()} kernels, not the fixtures' "
-                 f"{FIXTURE_CPU_CAPABILITY}: parity fractions {[round(f, 4) for f in fractions]}, "
+    pytest.xfail(f"{label} on {cpu_kernels()} kernels, not the fixtures' {FIXTURE_CPU_CAPABILITY} "
+                 f"({FIXTURE_CPU_VENDOR}): parity fractions {[round(f, 4) for f in fractions]}, "
                  f"median errors {[f'{m:.2g}' for m in medians]} px")

@@ -6,6 +6,7 @@ bundled weights by default), StereoMatcher's and `predict`'s onnxruntime backend
 probe and the refusals."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -21,7 +22,7 @@ from acvstereo.demo import motorcycle_inputs
 from acvstereo.export import (INPUT_NAMES, Difference, ParityReport, example_pair, export_onnx, float64_disparity,
                               onnx_parity, onnx_session, probe_torch_export, run_onnx)
 from acvstereo.predict import StereoMatcher
-from conftest import assert_parity
+from conftest import assert_parity, cpu_kernels, fixture_kernels
 
 MODELS = ("fast_acvnet", "fast_acvnet_plus", "acvnet")
 
@@ -84,13 +85,26 @@ def graphs(reference_dir, cli_exports):
 # F2I's choice of 24 of 48 candidates is then decided by near-ties, and on the real pair at the fixture
 # size their graphs are off by > 0.5 px on 0.92 % / 0.94 % of pixels, beyond the user tolerance. They
 # pass because the graph is as near the float64 result as PyTorch's float32 is (0.48 % vs 0.44 %,
-# 0.44 % vs 0.50 %): the check's rounding rule (test_rounding_rule_* below).
+# 0.44 % vs 0.50 %): the check's rounding rule (test_rounding_rule_* below). That rule compares with
+# the one rounding error PyTorch's float32 kernels happen to make; on other kernels (an AMD EPYC with
+# AVX-512, measured: PyTorch 0.0013 px from float64, the graph 0.016) fast_acvnet_plus's graph can
+# miss it by chance. There the graph must still be near PyTorch (OTHER_KERNELS_MEAN_PX; a wrong layer
+# or weight is pixels off on average), and the test ends as an expected failure with its numbers.
+OTHER_KERNELS_MEAN_PX = 0.05
+
+
 @pytest.mark.parametrize("name", MODELS)
 def test_cli_check_passes_on_the_fixture_checkpoints(cli_exports, name):
     _, status, output = cli_exports[name]
     print(output)
+    assert "onnxruntime check on the Motorcycle pair" in output
+    if status != 0 and not fixture_kernels():
+        mean = float(re.search(r"against PyTorch [\d.]+% of pixels within \S+ px, mean \|diff\| (\S+) px", output)[1])
+        assert "(FAILED: fails beyond" in output and mean <= OTHER_KERNELS_MEAN_PX, output
+        pytest.xfail(f"{name} on {cpu_kernels()} kernels: the graph {mean:g} px from PyTorch on average, "
+                     "beyond the check's rounding rule by chance")
     assert status == 0, output
-    assert "onnxruntime check on the Motorcycle pair" in output and "(ok: fails beyond" in output
+    assert "(ok: fails beyond" in output
 
 
 def test_cli_exports_the_bundled_weights_without_checkpoint(cli_exports):

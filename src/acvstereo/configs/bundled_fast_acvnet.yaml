@@ -169,6 +169,11 @@
 # moving average kept) the one change: those 7 scenes get an entry of their own, 10 % of the mix
 # (taken from the real entry, 45 -> 35 %; the same augmentation), as the KITTI frame's entry did
 # for KITTI; lr, lattices, occlusion and all else unchanged.
+# At 1,250 / 1,500 / 1,750 / 2,000 / 2,250: 12.03 / 5.57 / 7.26 / 10.21, 11.95 / 5.65 / 7.18 / 10.38,
+# 11.90 / 5.33 / 7.23 / 10.39, 11.95 / 5.57 / 7.29 / 10.30, 11.88 / 5.72 / 7.28 / 10.38; selection
+# 8.29, 8.26, 8.15, 8.27, 8.29 (step 1,500 in fp32: 11.89 / 5.56 / 7.16 / 10.37, 8.20): KITTI at its
+# lowest, Middlebury and Motorcycle unmoved, ETH3D ~0.5 above the committed weights (on each of its
+# scenes by 0.1-1.1 points). No export: nothing beat the committed weights' 8.08 (fp32).
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
 # per-image mean within a domain). The six-scene EPE it replaces was dominated by one ill-posed
