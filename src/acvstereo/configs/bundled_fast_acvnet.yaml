@@ -173,8 +173,8 @@
 # 11.90 / 5.33 / 7.23 / 10.39, 11.95 / 5.57 / 7.29 / 10.30, 11.88 / 5.72 / 7.28 / 10.38; selection
 # 8.29, 8.26, 8.15, 8.27, 8.29 (step 1,500 in fp32: 11.89 / 5.56 / 7.16 / 10.37, 8.20): KITTI at its
 # lowest, Middlebury and Motorcycle unmoved, ETH3D ~0.5 above the committed weights (on each of its
-# scenes by 0.1-1.1 points). At 2,500 / 2,750: 11.96 / 5.64 / 7.20 / 10.37, 11.88 / 5.63 / 7.14 /
-# 10.36; selection 8.27, 8.22. No export: nothing beat the committed weights' 8.08 (fp32). The run
+# scenes by 0.1-1.1 points). At 2,500 / 2,750 / 3,000: 11.96 / 5.64 / 7.20 / 10.37, 11.88 / 5.63 /
+# 7.14 / 10.36, 11.92 / 5.49 / 7.25 / 10.44; selection 8.27, 8.22, 8.22. No export: nothing beat the committed weights' 8.08 (fp32). The run
 # continues in this segment.
 # Checkpoint selection, stated before the v3 run: best.ckpt has the lowest mean over the three real
 # domains (Middlebury, ETH3D, KITTI) of bad-2 (thres2: % of pixels with ground truth off by > 2 px,
