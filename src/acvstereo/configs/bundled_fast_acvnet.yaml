@@ -194,7 +194,8 @@ ema_decay: 0.998
 num_workers: 1
 init_checkpoint: bundled
 train_data:
-  - name: folder
+  - &real_scenes
+    name: folder
     root: ../shared/data/real_train
     weight: 0.35
     scale: [0.8, 1.25]
@@ -208,16 +209,9 @@ train_data:
       exclude: [mb2001_barn2, mb2005_Moebius, mb2006_Lampshade1, mb2006_Wood2, mb2014Q_Playroom, mb2014Q_Recycle,
                 eth3d_delivery_area_3l, eth3d_delivery_area_3s, eth3d_electro_1l, eth3d_electro_1s,
                 eth3d_playground_3l, eth3d_playground_3s, kitti12_000000, kitti15_000001]
-  - name: folder
-    root: ../shared/data/real_train
+  # The Middlebury 2014 training scenes: the real entry's augmentation, their own share.
+  - <<: *real_scenes
     weight: 0.10
-    scale: [0.8, 1.25]
-    scale_fits_crop: true
-    crop: [256, 512]
-    pad_if_smaller: true
-    vflip_p: 0.2
-    camera_jitter: 1.0
-    occlusion_p: 0.5
     options:
       names: [mb2014Q_Adirondack, mb2014Q_Jadeplant, mb2014Q_Piano, mb2014Q_Pipes, mb2014Q_Playtable,
               mb2014Q_Shelves, mb2014Q_Vintage]
